@@ -1,0 +1,91 @@
+"""Public energy functions on a :class:`~flexmold_jax.mesh.Mesh` (see :mod:`.shell`)."""
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..material import Material
+from ..mesh import Mesh
+from .hessian import assemble, element_hessians, hessian_pattern
+from .shell import ShellParams, Topology, energy_parts_flat, terms_for, total_energy
+
+__all__ = ["energy_parts", "energy_gradient", "energy_hessian", "shell_params", "topology"]
+
+_parts = jax.jit(energy_parts_flat, static_argnames="terms")
+_grad = jax.jit(jax.grad(total_energy), static_argnames="terms")
+
+
+def topology(mesh: Mesh) -> Topology:
+    """Device copy of the mesh connectivity (memoised on the mesh)."""
+    memo = mesh.__dict__.setdefault("_memo", {})
+    if "topology" not in memo:
+        memo["topology"] = Topology.of(mesh)
+    return memo["topology"]
+
+
+def shell_params(mesh: Mesh, material: Material, p=0.0, g=9.81, V_rest=None) -> ShellParams:
+    """Bundle the parameters as a pytree (float64 leaves unless already traced)."""
+    if not isinstance(material, Material):
+        raise TypeError(f"material must be a flexmold_jax.Material, found {type(material).__name__}")
+    f64 = lambda v: v if isinstance(v, jax.core.Tracer) else jnp.asarray(v, jnp.float64)
+    mat = jax.tree_util.tree_map(f64, material)
+    return ShellParams(mat, f64(p), f64(g), f64(mesh.V_rest if V_rest is None else V_rest))
+
+
+def _flat(mesh: Mesh, V):
+    if not isinstance(V, jax.core.Tracer):
+        V = np.asarray(V, dtype=np.float64)
+        if V.shape not in ((mesh.n_vertices, 3), (3 * mesh.n_vertices,)):
+            raise ValueError(f"V must have shape ({mesh.n_vertices}, 3) or ({3 * mesh.n_vertices},), found {V.shape}")
+        if not np.all(np.isfinite(V)):
+            raise ValueError("V contains NaN or inf")
+    return jnp.reshape(jnp.asarray(V, jnp.float64), -1)
+
+
+def energy_parts(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True) -> dict:
+    """Energy parts at positions V, J.
+
+    Args:
+        mesh: the membrane mesh (rest shape ``mesh.V_rest``).
+        material: :class:`Material`.
+        V: (n, 3) or (3n,) positions, m.
+        p: pressure, Pa (p < 0 suction).
+        g: gravity, m/s^2 (along -y).
+        bending: include midedge-average bending (False: membrane-only ablation).
+
+    Returns:
+        dict with keys ``stretch``, ``bend``, ``pressure``, ``gravity``, ``total``
+        (0-d JAX arrays; absent terms are exactly 0 and never computed).
+    """
+    params = shell_params(mesh, material, p, g)
+    return _parts(_flat(mesh, V), params, topology(mesh), terms_for(params.material, p, g, bending))
+
+
+def energy_gradient(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True):
+    """Gradient of the total energy, (3n,) N (flattened [x0, y0, z0, x1, ...])."""
+    params = shell_params(mesh, material, p, g)
+    return _grad(_flat(mesh, V), params, topology(mesh), terms_for(params.material, p, g, bending))
+
+
+@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
+def _hess_vals(x, params, topo, scatter, terms, project, nnz):
+    return assemble(element_hessians(x, params, topo, terms, project=project), scatter, nnz)
+
+
+def energy_hessian(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True,
+                   project: bool = False):
+    """Exact Hessian of the total energy as scipy CSR (3n, 3n), N/m.
+
+    Args:
+        project: project each element Hessian to positive semi-definite first
+            (what Newton may use far from equilibrium; not the exact Hessian).
+    """
+    params = shell_params(mesh, material, p, g)
+    terms = terms_for(params.material, p, g, bending)
+    pat = hessian_pattern(mesh, terms.bending)
+    vals = _hess_vals(_flat(mesh, V), params, topology(mesh), jnp.asarray(pat.scatter), terms,
+                      project, pat.nnz)
+    return pat.to_scipy(vals)

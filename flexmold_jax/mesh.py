@@ -1,0 +1,232 @@
+"""Triangle-mesh topology for the membrane (paper Sec. 5.3: the mesh {V, E, F}).
+
+A :class:`Mesh` holds the rest positions and everything about the connectivity
+that the energies need, computed once with numpy:
+
+* ``edges`` (n_edges, 2): unique undirected edges, ``edges[:, 0] < edges[:, 1]``.
+* ``face_edges`` (m, 3): edge id opposite corner ``i`` of each face, i.e. the
+  edge joining corners ``i+1`` and ``i+2`` (indices mod 3).
+* ``opposite`` (m, 3): the vertex of the neighbouring face across that edge,
+  ``-1`` on a boundary edge. This is the midedge-average bending stencil.
+* ``boundary_edge`` (n_edges,), ``boundary_vertex`` (n,): boundary flags.
+
+Conventions: vertex positions in metres, y is up, rest faces oriented so that
+the normal ``(x1 - x0) x (x2 - x0)`` points +y (for a flat sheet in the x-z
+plane); orientation must be consistent across every interior edge.
+
+Generators build rectangles in the x-z plane centred at the origin, with the
+vertex of grid node (i, j) (i along x, j along z) at index ``i * nz + j``,
+the same numbering as the LibShell reference data.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+__all__ = ["Mesh", "MeshError", "rectangle", "rectangle_by_edge"]
+
+
+class MeshError(ValueError):
+    """An input mesh that the shell model cannot use, with the reason."""
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """Membrane mesh: rest positions and topology (immutable; hashed by identity).
+
+    Build with :meth:`Mesh.from_arrays` or the generators, which validate.
+
+    Attributes:
+        V_rest: (n, 3) float64 rest vertex positions, m.
+        F: (m, 3) int32 faces, consistently oriented.
+        edges: (n_edges, 2) int32 unique edges, sorted per row.
+        face_edges: (m, 3) int32 edge id opposite each corner.
+        opposite: (m, 3) int32 vertex across the edge opposite each corner, -1 if none.
+        boundary_edge: (n_edges,) bool.
+        boundary_vertex: (n,) bool.
+    """
+
+    V_rest: np.ndarray
+    F: np.ndarray
+    edges: np.ndarray = field(repr=False)
+    face_edges: np.ndarray = field(repr=False)
+    opposite: np.ndarray = field(repr=False)
+    boundary_edge: np.ndarray = field(repr=False)
+    boundary_vertex: np.ndarray = field(repr=False)
+
+    @property
+    def n_vertices(self) -> int:
+        return self.V_rest.shape[0]
+
+    @property
+    def n_faces(self) -> int:
+        return self.F.shape[0]
+
+    @cached_property
+    def stencil(self) -> np.ndarray:
+        """(m, 6) int32: the face's corners then the three opposite vertices.
+
+        A missing opposite vertex (boundary edge) is replaced by the corner it
+        faces, so the stencil never leaves the face's own vertices; the energy
+        masks that slot out with :attr:`has_neighbor`.
+        """
+        opp = np.where(self.opposite >= 0, self.opposite, self.F)
+        return np.concatenate([self.F, opp], axis=1).astype(np.int32)
+
+    @cached_property
+    def has_neighbor(self) -> np.ndarray:
+        """(m, 3) bool: whether the edge opposite each corner is interior."""
+        return self.opposite >= 0
+
+    @cached_property
+    def mean_edge_length(self) -> float:
+        """Mean rest edge length, m."""
+        d = self.V_rest[self.edges[:, 0]] - self.V_rest[self.edges[:, 1]]
+        return float(np.linalg.norm(d, axis=1).mean())
+
+    @classmethod
+    def from_arrays(cls, V_rest, F) -> "Mesh":
+        """Validate ``(V_rest, F)`` and compute the topology.
+
+        Args:
+            V_rest: (n, 3) rest positions, m.
+            F: (m, 3) vertex indices per face.
+
+        Raises:
+            MeshError: NaN/inf positions, bad shapes, out-of-range indices,
+                repeated or zero-area faces, non-manifold edges, unused
+                vertices, or faces whose orientation disagrees with a neighbour.
+        """
+        V = np.asarray(V_rest, dtype=np.float64)
+        Fa = np.asarray(F)
+        if V.ndim != 2 or V.shape[1] != 3 or V.shape[0] < 3:
+            raise MeshError(f"V_rest must have shape (n>=3, 3), found {V.shape}")
+        if Fa.ndim != 2 or Fa.shape[1] != 3 or Fa.shape[0] < 1:
+            raise MeshError(f"F must have shape (m>=1, 3), found {Fa.shape}")
+        if not np.issubdtype(Fa.dtype, np.integer):
+            if not np.all(np.isfinite(Fa)) or np.any(Fa != np.round(Fa)):
+                raise MeshError("F must hold integer vertex indices")
+        Fa = Fa.astype(np.int64)
+        if not np.all(np.isfinite(V)):
+            bad = np.unique(np.nonzero(~np.isfinite(V))[0])
+            raise MeshError(f"V_rest has NaN/inf at {bad.size} vertices (first: {bad[:5].tolist()})")
+        n = V.shape[0]
+        if Fa.min() < 0 or Fa.max() >= n:
+            raise MeshError(f"F indices must lie in [0, {n - 1}], found [{Fa.min()}, {Fa.max()}]")
+        repeated = (Fa[:, 0] == Fa[:, 1]) | (Fa[:, 1] == Fa[:, 2]) | (Fa[:, 0] == Fa[:, 2])
+        if repeated.any():
+            raise MeshError(f"{repeated.sum()} faces repeat a vertex (first: face {np.argmax(repeated)})")
+        cross = np.cross(V[Fa[:, 1]] - V[Fa[:, 0]], V[Fa[:, 2]] - V[Fa[:, 0]])
+        area2 = np.linalg.norm(cross, axis=1)
+        scale = max(np.ptp(V, axis=0).max(), 1e-300) ** 2
+        degenerate = area2 <= 1e-14 * scale
+        if degenerate.any():
+            raise MeshError(f"{degenerate.sum()} faces have (near) zero area (first: face {np.argmax(degenerate)})")
+        unused = np.setdiff1d(np.arange(n), Fa.ravel())
+        if unused.size:
+            raise MeshError(f"{unused.size} vertices belong to no face (first: {unused[:5].tolist()})")
+        return cls(V, Fa.astype(np.int32), *_topology(Fa, n))
+
+    def with_rest(self, V_rest) -> "Mesh":
+        """Same topology, new rest positions (validated for finiteness and shape)."""
+        V = np.asarray(V_rest, dtype=np.float64)
+        if V.shape != self.V_rest.shape or not np.all(np.isfinite(V)):
+            raise MeshError(f"V_rest must be finite with shape {self.V_rest.shape}, found {V.shape}")
+        return Mesh(V, self.F, self.edges, self.face_edges, self.opposite,
+                    self.boundary_edge, self.boundary_vertex)
+
+
+def _topology(F: np.ndarray, n: int):
+    """Edges, per-face edge ids, opposite vertices and boundary flags."""
+    m = F.shape[0]
+    # Directed half-edge opposite corner i runs from corner i+1 to corner i+2.
+    a = F[:, [1, 2, 0]].ravel()
+    b = F[:, [2, 0, 1]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * n + hi
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    if counts.max() > 2:
+        bad = uniq[counts > 2][0]
+        raise MeshError(f"non-manifold edge ({bad // n}, {bad % n}) is shared by {counts.max()} faces")
+    dkey = a * n + b
+    if np.unique(dkey).size != dkey.size:
+        # Two faces traverse an edge in the same direction: orientation flips there.
+        _, first, cnt = np.unique(dkey, return_index=True, return_counts=True)
+        e = first[cnt > 1][0]
+        raise MeshError(
+            f"inconsistent face orientation across edge ({a[e]}, {b[e]}) "
+            f"(face {e // 3} and a neighbour list it in the same direction)")
+    edges = np.stack([uniq // n, uniq % n], axis=1).astype(np.int32)
+    face_edges = inverse.reshape(m, 3).astype(np.int32)
+    # Opposite vertex: the corner of the other half-edge of the same edge.
+    corner = F.ravel()  # corner i of face f faces half-edge 3 f + i
+    order = np.argsort(inverse, kind="stable")
+    opposite = np.full(3 * m, -1, dtype=np.int64)
+    sorted_e = inverse[order]
+    pair = np.nonzero(sorted_e[1:] == sorted_e[:-1])[0]
+    h0, h1 = order[pair], order[pair + 1]
+    opposite[h0] = corner[h1]
+    opposite[h1] = corner[h0]
+    boundary_edge = counts == 1
+    boundary_vertex = np.zeros(n, dtype=bool)
+    boundary_vertex[edges[boundary_edge].ravel()] = True
+    return edges, face_edges, opposite.reshape(m, 3).astype(np.int32), boundary_edge, boundary_vertex
+
+
+def rectangle(width: float, depth: float, nx: int, nz: int, *, pattern: str = "regular",
+              jitter: float = 0.0, seed: int = 0) -> Mesh:
+    """Triangulated rectangle ``[-w/2, w/2] x {0} x [-d/2, d/2]`` in the x-z plane.
+
+    Args:
+        width: extent along x, m.
+        depth: extent along z, m.
+        nx, nz: number of grid nodes along x and z (>= 2).
+        pattern: ``"regular"`` (every quad split along (i, j)-(i+1, j+1)) or
+            ``"alternating"`` (checkerboard of diagonals).
+        jitter: interior nodes moved in x and z by uniform offsets in
+            ``[-jitter, jitter]`` times the grid spacing (0 <= jitter < 0.5).
+        seed: random seed for the jitter.
+
+    Returns:
+        A validated :class:`Mesh`; node (i, j) has index ``i * nz + j``; faces +y.
+    """
+    if nx < 2 or nz < 2:
+        raise MeshError(f"need at least 2 x 2 grid nodes, found {nx} x {nz}")
+    if not (width > 0 and depth > 0):
+        raise MeshError(f"width and depth must be positive, found {width}, {depth}")
+    if pattern not in ("regular", "alternating"):
+        raise MeshError(f"pattern must be 'regular' or 'alternating', found {pattern!r}")
+    if not 0 <= jitter < 0.5:
+        raise MeshError(f"jitter must lie in [0, 0.5), found {jitter}")
+    xs = np.linspace(-width / 2, width / 2, nx)
+    zs = np.linspace(-depth / 2, depth / 2, nz)
+    X, Z = np.meshgrid(xs, zs, indexing="ij")
+    V = np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], axis=1)
+    if jitter > 0:
+        rng = np.random.default_rng(seed)
+        inner = np.zeros((nx, nz), dtype=bool)
+        inner[1:-1, 1:-1] = True
+        inner = inner.ravel()
+        dx, dz = width / (nx - 1), depth / (nz - 1)
+        V[inner, 0] += rng.uniform(-jitter, jitter, inner.sum()) * dx
+        V[inner, 2] += rng.uniform(-jitter, jitter, inner.sum()) * dz
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(nz - 1), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    v00, v01, v10, v11 = i * nz + j, i * nz + j + 1, (i + 1) * nz + j, (i + 1) * nz + j + 1
+    flip = ((i + j) % 2 == 1) if pattern == "alternating" else np.zeros(i.size, bool)
+    # Diagonal v00-v11: faces (v00, v11, v10), (v00, v01, v11); other diagonal v01-v10.
+    fa = np.where(flip[:, None], np.stack([v00, v01, v10], 1), np.stack([v00, v11, v10], 1))
+    fb = np.where(flip[:, None], np.stack([v01, v11, v10], 1), np.stack([v00, v01, v11], 1))
+    F = np.stack([fa, fb], axis=1).reshape(-1, 3)
+    return Mesh.from_arrays(V, F)
+
+
+def rectangle_by_edge(width: float, depth: float, edge: float, **kwargs) -> Mesh:
+    """:func:`rectangle` with grid spacing as close as possible to ``edge`` metres."""
+    if not edge > 0:
+        raise MeshError(f"edge length must be positive, found {edge}")
+    nx = max(2, int(round(width / edge)) + 1)
+    nz = max(2, int(round(depth / edge)) + 1)
+    return rectangle(width, depth, nx, nz, **kwargs)
