@@ -1,0 +1,116 @@
+"""Sparse linear solves on the free-DOF block of the Hessian.
+
+Matrices are symmetric, given as the upper triangle in COO form
+``(Ai, Aj, Ax)`` with ``Ai <= Aj`` (int32 indices, float64 values):
+
+* ``"cholmod"``: sparse Cholesky through sparsax (CHOLMOD as an XLA custom
+  call; the symbolic analysis is cached per pattern, so a Newton loop pays only
+  numeric refactorisation, and unchanged values are not refactored at all).
+* ``"klu"``: sparse LU through sparsax (KLU), for indefinite or singular-ish systems.
+* ``"scipy"``: ``scipy.sparse.linalg.splu``, the last-resort fallback.
+* ``"cg"``: matrix-free Jacobi-preconditioned conjugate gradients in pure JAX
+  (runs on GPUs; only for positive definite matrices).
+
+:func:`solve_spd` tries Cholesky and reports :class:`NotPositiveDefinite`
+instead of raising an opaque runtime error.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import sparsax
+
+__all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "symmetric_matvec",
+           "cg_solve", "full_from_upper"]
+
+METHODS = ("cholmod", "klu", "scipy", "cg")
+
+
+class NotPositiveDefinite(ArithmeticError):
+    """The matrix handed to a Cholesky (or CG) solve is not positive definite."""
+
+
+_cholmod = jax.jit(sparsax.solve)
+_klu = jax.jit(sparsax.lu_solve)
+
+
+def full_from_upper(Ai, Aj, Ax):
+    """Upper-triangle COO -> full symmetric COO (off-diagonal entries mirrored)."""
+    off = Ai != Aj
+    return (jnp.concatenate([Ai, Aj[off]]), jnp.concatenate([Aj, Ai[off]]),
+            jnp.concatenate([Ax, Ax[off]]))
+
+
+def symmetric_matvec(Ai, Aj, Ax, x):
+    """y = A x for symmetric A given by its upper triangle (jit-able)."""
+    n = x.shape[0]
+    off = jnp.where(Ai != Aj, Ax, 0.0)
+    return (jax.ops.segment_sum(Ax * x[Aj], Ai, num_segments=n)
+            + jax.ops.segment_sum(off * x[Ai], Aj, num_segments=n))
+
+
+@partial(jax.jit, static_argnames=("maxiter",))
+def cg_solve(Ai, Aj, Ax, b, tol=1e-12, maxiter=20000):
+    """Jacobi-preconditioned CG; returns (x, relative residual |b - A x| / |b|)."""
+    n = b.shape[0]
+    diag = jax.ops.segment_sum(jnp.where(Ai == Aj, Ax, 0.0), Ai, num_segments=n)
+    inv_d = jnp.where(diag > 0, 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)
+    A = lambda v: symmetric_matvec(Ai, Aj, Ax, v)
+    x, _ = jax.scipy.sparse.linalg.cg(A, b, tol=tol, maxiter=maxiter, M=lambda v: inv_d * v)
+    rel = jnp.linalg.norm(b - A(x)) / jnp.maximum(jnp.linalg.norm(b), 1e-300)
+    return x, rel
+
+
+def solve_spd(Ai, Aj, Ax, b, method: str = "cholmod"):
+    """Solve A x = b for symmetric positive definite A (upper-triangle COO).
+
+    Args:
+        Ai, Aj: (nnz,) int32 upper-triangle indices; Ax: (nnz,) float64 values.
+        b: (n,) or (n, k) right-hand side(s).
+        method: "cholmod" (default), "cg", or "klu"/"scipy" (which do not check
+            definiteness).
+
+    Raises:
+        NotPositiveDefinite: Cholesky broke down, or CG did not converge.
+    """
+    if method == "cholmod":
+        try:
+            x = _cholmod(Ai, Aj, Ax, b)
+            x.block_until_ready()
+        except Exception as err:  # XLA runtime error from the custom call
+            if "positive definite" in str(err):
+                raise NotPositiveDefinite(str(err).splitlines()[0]) from None
+            raise
+        return x
+    if method == "cg":
+        if jnp.ndim(b) != 1:
+            return jnp.stack([solve_spd(Ai, Aj, Ax, bi, "cg") for bi in jnp.moveaxis(b, -1, 0)], -1)
+        x, rel = cg_solve(Ai, Aj, Ax, b)
+        if not bool(rel < 1e-8) or not bool(jnp.all(jnp.isfinite(x))):
+            raise NotPositiveDefinite(f"CG did not converge (relative residual {float(rel):.2e})")
+        return x
+    return solve_general(Ai, Aj, Ax, b, method)
+
+
+def solve_general(Ai, Aj, Ax, b, method: str = "klu"):
+    """Solve A x = b for symmetric, possibly indefinite A by LU ("klu" or "scipy")."""
+    if method == "klu":
+        try:
+            x = _klu(*full_from_upper(Ai, Aj, Ax), b)
+            x.block_until_ready()
+            return x
+        except Exception as err:
+            if "singular" not in str(err).lower():
+                raise
+            method = "scipy"  # KLU refused: let SuperLU have a go
+    if method == "scipy":
+        r, c, v = (np.asarray(a) for a in full_from_upper(Ai, Aj, Ax))
+        n = int(np.asarray(b).shape[0])
+        A = sp.csc_matrix((v, (r, c)), shape=(n, n))
+        return jnp.asarray(spla.splu(A).solve(np.array(b, dtype=np.float64)))
+    raise ValueError(f"unknown linear solver {method!r}; choose one of {METHODS}")

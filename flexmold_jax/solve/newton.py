@@ -1,0 +1,321 @@
+"""Static equilibrium by Newton's method (paper Eq. 3, 12) on the free DOFs.
+
+Pinned vertices are Dirichlet: they keep their ``V_init`` positions. Each
+iteration assembles the exact sparse Hessian of the free block, solves with
+sparse Cholesky (falling back to the PSD-projected Hessian, then to a diagonal
+shift when the step is not a descent direction or Cholesky breaks down), and
+backtracks along the step with an Armijo test. The pressure can be ramped:
+``ramp="auto"`` applies the full load and bisects the load step only when a step
+fails; an integer ramps in that many equal steps.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..energy.api import _flat, shell_params, topology
+from ..energy.hessian import HessianPattern, assemble, element_hessians, hessian_pattern
+from ..energy.shell import ShellParams, Terms, terms_for, total_energy
+from ..material import Material
+from ..mesh import Mesh
+from .linear import NotPositiveDefinite, solve_general, solve_spd
+from .solution import EquilibriumError, Solution, Status
+
+__all__ = ["solve_equilibrium", "FreeSystem", "free_system", "NewtonOptions"]
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Options of :func:`solve_equilibrium` (all keyword arguments there).
+
+    Attributes:
+        tol: stop when max |free gradient| < tol, N.
+        step_tol: stop (as stagnated) when the accepted step is below this, m.
+        max_iter: Newton iterations per load step.
+        ramp: "auto", "none" or an int number of equal pressure steps.
+        max_bisections: load-step halvings allowed with ramp="auto".
+        linear_solver: "cholmod", "cg", "klu" or "scipy".
+        hessian: "exact" (projected only as a fallback) or "projected" (always).
+        armijo: sufficient-decrease constant.
+        progress: show a tqdm bar over load steps.
+        throw: raise :class:`EquilibriumError` instead of returning a failed status.
+    """
+
+    tol: float = 1e-9
+    step_tol: float = 1e-15
+    max_iter: int = 60
+    ramp: object = "auto"
+    max_bisections: int = 8
+    linear_solver: str = "cholmod"
+    hessian: str = "exact"
+    armijo: float = 1e-4
+    progress: bool = False
+    throw: bool = False
+
+    def __post_init__(self):
+        if not (self.tol > 0 and self.step_tol >= 0 and self.max_iter >= 1):
+            raise ValueError(f"need tol > 0, step_tol >= 0, max_iter >= 1; found {self.tol}, "
+                             f"{self.step_tol}, {self.max_iter}")
+        if not (self.ramp in ("auto", "none") or (isinstance(self.ramp, int) and self.ramp >= 1)):
+            raise ValueError(f"ramp must be 'auto', 'none' or a positive int, found {self.ramp!r}")
+        if self.linear_solver not in ("cholmod", "cg", "klu", "scipy"):
+            raise ValueError(f"unknown linear_solver {self.linear_solver!r}")
+        if self.hessian not in ("exact", "projected"):
+            raise ValueError(f"hessian must be 'exact' or 'projected', found {self.hessian!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class FreeSystem:
+    """The free-free upper triangle of a Hessian pattern.
+
+    Attributes:
+        free: (n_free,) free DOF indices into the flat (3n,) vector.
+        sel: (nnz_f,) slots of the full pattern that form the free upper triangle.
+        Ai, Aj: (nnz_f,) int32 row/col indices in free numbering, Ai <= Aj.
+        diag: (n_free,) positions of the diagonal entries within ``sel``.
+    """
+
+    free: np.ndarray
+    sel: np.ndarray
+    Ai: np.ndarray
+    Aj: np.ndarray
+    diag: np.ndarray
+
+
+def free_system(pattern: HessianPattern, pinned_dofs: np.ndarray) -> FreeSystem:
+    """Restrict ``pattern`` to DOFs that are not pinned ((3n,) bool mask)."""
+    free = np.nonzero(~pinned_dofs)[0]
+    new = np.full(pattern.n_dof, -1, dtype=np.int64)
+    new[free] = np.arange(free.size)
+    r, c = new[pattern.rows], new[pattern.cols]
+    keep = (r >= 0) & (c >= 0) & (r <= c)
+    sel = np.nonzero(keep)[0].astype(np.int32)
+    Ai, Aj = r[keep].astype(np.int32), c[keep].astype(np.int32)
+    diag = np.nonzero(Ai == Aj)[0]
+    if diag.size != free.size:
+        raise AssertionError("every free DOF must have a diagonal entry")
+    return FreeSystem(free, sel, Ai, Aj, diag[np.argsort(Ai[diag])])
+
+
+@partial(jax.jit, static_argnames="terms")
+def _value_and_grad(x, params, topo, terms):
+    return jax.value_and_grad(total_energy)(x, params, topo, terms)
+
+
+_energy = jax.jit(total_energy, static_argnames="terms")
+
+
+@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
+def _free_hessian(x, params, topo, scatter, sel, terms, project, nnz):
+    return assemble(element_hessians(x, params, topo, terms, project=project), scatter, nnz)[sel]
+
+
+class _Problem:
+    """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state)."""
+
+    def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions):
+        self.topo = topology(mesh)
+        self.terms = terms
+        self.pattern = hessian_pattern(mesh, terms.bending)
+        self.sys = free_system(self.pattern, pinned_dofs)
+        self.scatter = jnp.asarray(self.pattern.scatter)
+        self.sel = jnp.asarray(self.sys.sel)
+        self.Ai, self.Aj = jnp.asarray(self.sys.Ai), jnp.asarray(self.sys.Aj)
+        self.free = jnp.asarray(self.sys.free)
+        self.opts = opts
+        self.t = dict(energy_grad=0.0, hessian=0.0, linear_solve=0.0, line_search=0.0)
+        self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0)
+
+    def value_grad(self, x, params):
+        t0 = time.perf_counter()
+        E, g = _value_and_grad(x, params, self.topo, self.terms)
+        gf = g[self.free]
+        E, r = float(E), float(jnp.max(jnp.abs(gf))) if gf.size else 0.0
+        self.t["energy_grad"] += time.perf_counter() - t0
+        return E, gf, r
+
+    def hessian(self, x, params, project):
+        t0 = time.perf_counter()
+        Ax = _free_hessian(x, params, self.topo, self.scatter, self.sel, self.terms, project,
+                           self.pattern.nnz)
+        Ax.block_until_ready()
+        self.t["hessian"] += time.perf_counter() - t0
+        return Ax
+
+    def _solve(self, Ax, b):
+        t0 = time.perf_counter()
+        try:
+            self.stats["factorizations"] += 1
+            return solve_spd(self.Ai, self.Aj, Ax, b, self.opts.linear_solver)
+        finally:
+            self.t["linear_solve"] += time.perf_counter() - t0
+
+    def newton_step(self, x, params, gf):
+        """A descent direction d (free DOFs) for the current iterate."""
+        project = self.opts.hessian == "projected"
+        Ax = self.hessian(x, params, project)
+        try:
+            d = self._solve(Ax, -gf)
+            if float(jnp.dot(d, gf)) < 0 and bool(jnp.all(jnp.isfinite(d))):
+                return d
+        except NotPositiveDefinite:
+            pass
+        if not project:  # exact Hessian indefinite: use the PSD-projected one
+            self.stats["projected"] += 1
+            Ax = self.hessian(x, params, True)
+        scale = float(jnp.mean(jnp.abs(Ax[self.sys.diag])))
+        for tau in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
+            A = Ax.at[self.sys.diag].add(tau * scale) if tau else Ax
+            self.stats["shifted"] += tau > 0
+            try:
+                d = self._solve(A, -gf)
+            except NotPositiveDefinite:
+                continue
+            if float(jnp.dot(d, gf)) < 0 and bool(jnp.all(jnp.isfinite(d))):
+                return d
+        self.stats["lu_fallbacks"] += 1
+        d = solve_general(self.Ai, self.Aj, Ax, -gf, "klu")
+        return d if float(jnp.dot(d, gf)) < 0 else -gf
+
+    def line_search(self, x, params, E, gf, d):
+        """Backtracking Armijo; returns (x_new, alpha) or (None, 0) on failure."""
+        t0 = time.perf_counter()
+        slope = float(jnp.dot(gf, d))
+        alpha = 1.0
+        try:
+            for _ in range(40):
+                x_new = x.at[self.free].add(alpha * d)
+                E_new = float(_energy(x_new, params, self.topo, self.terms))
+                if np.isfinite(E_new) and (E_new <= E + self.opts.armijo * alpha * slope
+                                           or abs(slope) < 1e-13 * max(abs(E), 1e-300)):
+                    # (the second test: near round-off the energy decrease is
+                    # unresolvable, and the full Newton step is the right one)
+                    return x_new, alpha
+                alpha *= 0.5
+            return None, 0.0
+        finally:
+            self.t["line_search"] += time.perf_counter() - t0
+
+
+def _load_schedule(ramp):
+    if ramp == "none" or ramp == "auto":
+        return [1.0]
+    return list(np.linspace(1.0 / ramp, 1.0, ramp))
+
+
+def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9.81, *,
+                      bending: bool = True, **options) -> Solution:
+    """Static equilibrium of the shell with pinned vertices (Dirichlet, no slip).
+
+    Args:
+        mesh: membrane mesh with rest positions ``mesh.V_rest``.
+        material: :class:`~flexmold_jax.Material`.
+        V_init: (n, 3) start positions, m; pinned rows are the prescribed positions.
+        pinned: (n,) bool mask of pinned vertices (or an index array).
+        p: pressure, Pa (p < 0 suction, toward -y for +y faces).
+        g: gravity, m/s^2 (acting along -y).
+        bending: include bending (False: membrane-only ablation).
+        **options: fields of :class:`NewtonOptions` (tol, max_iter, ramp, linear_solver, ...).
+
+    Returns:
+        :class:`~flexmold_jax.solve.Solution`; check ``.converged`` / ``.status``.
+        It never holds NaN: on failure it is the last finite iterate with the
+        failure named (and :class:`EquilibriumError` is raised if ``throw=True``).
+    """
+    t_start = time.perf_counter()
+    opts = NewtonOptions(**options)
+    x = _flat(mesh, V_init)
+    n = mesh.n_vertices
+    pinned = np.asarray(pinned)
+    if pinned.dtype != bool:
+        mask = np.zeros(n, bool)
+        mask[pinned.astype(np.int64)] = True
+        pinned = mask
+    if pinned.shape != (n,):
+        raise ValueError(f"pinned must be a bool mask of shape ({n},), found {pinned.shape}")
+    params_full = shell_params(mesh, material, p, g)
+    terms = terms_for(params_full.material, p, g, bending)
+    prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts)
+
+    fractions = _load_schedule(opts.ramp)
+    done, history, loads, iters, bisections = 0.0, [], [], 0, 0
+    status = Status.CONVERGED
+    E = r = float("nan")
+    bar = _progress(opts.progress, fractions)
+    while fractions:
+        lam = fractions[0]
+        params = ShellParams(params_full.material, params_full.p * lam, params_full.g, params_full.V_rest)
+        x_stage, stage_status, E_s, r_s, k = _newton(prob, x, params, history)
+        iters += k
+        if stage_status is Status.CONVERGED:
+            x, E, r, done = x_stage, E_s, r_s, lam
+            loads.append(float(params.p))
+            fractions.pop(0)
+            bar.update(1)
+            continue
+        if opts.ramp == "auto" and bisections < opts.max_bisections and stage_status is not Status.NONFINITE:
+            bisections += 1
+            fractions.insert(0, 0.5 * (done + lam))
+            bar.total += 1
+            continue
+        status, E, r = stage_status, E_s, r_s
+        if stage_status is not Status.NONFINITE:
+            x = x_stage
+        break
+    bar.close()
+    timings = dict(prob.t, total=time.perf_counter() - t_start)
+    sol = Solution(np.asarray(x).reshape(n, 3), status, iters, r, E, tuple(history), tuple(loads),
+                   timings, dict(prob.stats, bisections=bisections))
+    if not sol.converged:
+        if opts.throw:
+            raise EquilibriumError(sol)
+        warnings.warn(f"solve_equilibrium: {sol.status.name}: {sol.status.message}", RuntimeWarning,
+                      stacklevel=2)
+    return sol
+
+
+def _newton(prob: _Problem, x, params, history):
+    """Newton iterations at one load; returns (x, status, energy, residual, iterations)."""
+    opts = prob.opts
+    E, gf, r = prob.value_grad(x, params)
+    if not (np.isfinite(E) and np.isfinite(r)):
+        return x, Status.NONFINITE, E, r, 0
+    for k in range(opts.max_iter):
+        history.append(r)
+        if r < opts.tol:
+            return x, Status.CONVERGED, E, r, k
+        d = prob.newton_step(x, params, gf)
+        x_new, alpha = prob.line_search(x, params, E, gf, d)
+        if x_new is None:
+            return x, Status.LINE_SEARCH_FAILED, E, r, k + 1
+        E_new, gf_new, r_new = prob.value_grad(x_new, params)
+        if not (np.isfinite(E_new) and np.isfinite(r_new)):
+            return x, Status.NONFINITE, E, r, k + 1
+        x, E, gf, r = x_new, E_new, gf_new, r_new
+        if alpha * float(jnp.max(jnp.abs(d))) < opts.step_tol and r >= opts.tol:
+            return x, Status.LINE_SEARCH_FAILED, E, r, k + 1
+    history.append(r)
+    return x, (Status.CONVERGED if r < opts.tol else Status.MAX_ITERATIONS), E, r, opts.max_iter
+
+
+def _progress(enabled, fractions):
+    if enabled:
+        from tqdm.auto import tqdm
+        return tqdm(total=len(fractions), desc="load steps", unit="step")
+
+    class _Null:
+        total = 0
+
+        def update(self, _):
+            pass
+
+        def close(self):
+            pass
+
+    return _Null()

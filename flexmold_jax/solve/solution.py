@@ -1,0 +1,70 @@
+"""The result of an equilibrium solve: positions, a status and statistics."""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Status", "Solution", "EquilibriumError"]
+
+
+class Status(enum.Enum):
+    """Outcome of :func:`~flexmold_jax.solve_equilibrium`; each carries a hint."""
+
+    CONVERGED = "converged: max |free gradient| below tol"
+    MAX_ITERATIONS = "iteration limit reached: raise max_iter, or ramp the load (ramp=k)"
+    LINE_SEARCH_FAILED = ("line search found no decrease: the start may be far from equilibrium "
+                          "(ramp the load) or tol is below round-off for this mesh")
+    NONFINITE = "non-finite energy or gradient: check inputs (degenerate or inverted elements?)"
+    LINEAR_SOLVE_FAILED = "no linear solver produced a finite step (singular system?)"
+
+    @property
+    def message(self) -> str:
+        return self.value
+
+
+class EquilibriumError(RuntimeError):
+    """Raised by ``solve_equilibrium(..., throw=True)`` when it did not converge."""
+
+    def __init__(self, solution: "Solution"):
+        self.solution = solution
+        super().__init__(f"{solution.status.name}: {solution.status.message} "
+                         f"(residual {solution.residual:.3e} N after {solution.iterations} iterations)")
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Equilibrium found by Newton's method.
+
+    Attributes:
+        x: (n, 3) positions, m (the last finite iterate if not converged).
+        status: :class:`Status`.
+        iterations: Newton iterations over all load steps.
+        residual: max |gradient| over free DOFs at ``x``, N.
+        energy: total energy at ``x``, J.
+        residual_history: residual before each iteration, N.
+        load_steps: pressures, Pa, of the load steps that were solved.
+        timings: seconds per phase (``energy_grad``, ``hessian``, ``linear_solve``,
+            ``line_search``, ``total``).
+        stats: counts (``factorizations``, ``projected``, ``shifted``, ``lu_fallbacks``).
+    """
+
+    x: np.ndarray
+    status: Status
+    iterations: int
+    residual: float
+    energy: float
+    residual_history: tuple = ()
+    load_steps: tuple = ()
+    timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return self.status is Status.CONVERGED
+
+    def summary(self) -> str:
+        t = self.timings.get("total", float("nan"))
+        return (f"{self.status.name}: {self.iterations} Newton iterations over {len(self.load_steps)} "
+                f"load steps, residual {self.residual:.2e} N, energy {self.energy:.6e} J, {t:.2f} s")

@@ -1,0 +1,38 @@
+"""Shared test fixtures: float64, a persistent compilation cache, the reference data."""
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import flexmold_jax  # noqa: F401  (turns on x64)
+
+ROOT = Path(__file__).resolve().parents[1]
+jax.config.update("jax_compilation_cache_dir", str(ROOT / ".jax_cache"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def reference_dir() -> Path:
+    """FLEXMOLD_REFERENCE_DIR, default ../shared/reference/libshell from the repository root."""
+    return Path(os.environ.get("FLEXMOLD_REFERENCE_DIR", ROOT.parent / "shared" / "reference" / "libshell"))
+
+
+def reference_files():
+    d = reference_dir()
+    return sorted(d.glob("*.npz")) if d.is_dir() else []
+
+
+def load_reference(path):
+    """Open a reference .npz, failing with a clear message when the data is missing."""
+    if path is None:
+        d = reference_dir()
+        why = "does not exist" if not d.is_dir() else "holds no .npz files"
+        pytest.fail(f"LibShell reference data not found: {d} {why}. Set FLEXMOLD_REFERENCE_DIR to a folder "
+                    "of reference .npz files (see ../shared/reference/libshell/README.md).")
+    return dict(np.load(path, allow_pickle=False))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

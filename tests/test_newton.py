@@ -1,0 +1,114 @@
+"""Newton equilibrium: statuses, pinning, linear solvers, load continuation, failure paths."""
+import numpy as np
+import pytest
+
+from flexmold_jax import EquilibriumError, Material, Status, energy_gradient, rectangle, solve_equilibrium
+
+MAT = Material()
+
+
+@pytest.fixture(scope="module")
+def sheet():
+    mesh = rectangle(0.2, 0.16, 11, 9)
+    return mesh, mesh.boundary_vertex.copy()
+
+
+@pytest.fixture(scope="module")
+def dome(sheet):
+    mesh, pinned = sheet
+    return solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0)
+
+
+def test_converged_solution_is_an_equilibrium(sheet, dome):
+    mesh, pinned = sheet
+    assert dome.converged and dome.status is Status.CONVERGED
+    assert np.all(np.isfinite(dome.x))
+    assert np.array_equal(dome.x[pinned], mesh.V_rest[pinned])
+    g = np.asarray(energy_gradient(mesh, MAT, dome.x, -800.0)).reshape(-1, 3)
+    assert np.abs(g[~pinned]).max() < 1e-9
+    assert abs(np.abs(g[~pinned]).max() - dome.residual) <= 1e-12
+    assert dome.x[:, 1].min() < -0.005  # suction on +y faces pulls the sheet down
+    assert dome.residual_history[-1] == dome.residual and dome.iterations == len(dome.residual_history) - 1
+
+
+@pytest.mark.parametrize("method", ["klu", "scipy", "cg"])
+def test_linear_solvers_reach_the_same_equilibrium(sheet, dome, method):
+    mesh, pinned = sheet
+    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, linear_solver=method)
+    assert sol.converged, sol.summary()
+    assert np.abs(sol.x - dome.x).max() < 1e-10
+
+
+def test_ramped_and_unramped_solves_agree(sheet, dome):
+    mesh, pinned = sheet
+    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, ramp=4)
+    assert sol.converged and len(sol.load_steps) == 4
+    np.testing.assert_allclose(sol.load_steps, [-200.0, -400.0, -600.0, -800.0])
+    assert np.abs(sol.x - dome.x).max() < 1e-10
+
+
+def test_projected_hessian_option_converges_to_the_same_state(sheet, dome):
+    mesh, pinned = sheet
+    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, hessian="projected", max_iter=200)
+    assert sol.converged
+    assert np.abs(sol.x - dome.x).max() < 1e-10
+
+
+def test_indefinite_start_uses_fallbacks_and_converges(sheet):
+    # Compressed start: the boundary pushed inward by 3 % buckles the interior
+    # (an indefinite Hessian at the flat state).
+    mesh, pinned = sheet
+    V0 = mesh.V_rest * np.array([0.97, 1.0, 0.97])
+    V0[~pinned] = mesh.V_rest[~pinned]
+    sol = solve_equilibrium(mesh, MAT, V0, pinned, p=-300.0, g=9.81)
+    assert sol.converged, sol.summary()
+    assert sol.stats["projected"] + sol.stats["shifted"] > 0
+    g = np.asarray(energy_gradient(mesh, MAT, sol.x, -300.0)).reshape(-1, 3)
+    assert np.abs(g[~pinned]).max() < 1e-9
+
+
+def test_unconverged_solve_is_never_silent(sheet):
+    mesh, pinned = sheet
+    with pytest.warns(RuntimeWarning, match="MAX_ITERATIONS"):
+        sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, max_iter=1, ramp="none")
+    assert not sol.converged and sol.status is Status.MAX_ITERATIONS
+    assert np.all(np.isfinite(sol.x)) and sol.residual > 1e-9
+    with pytest.raises(EquilibriumError, match="MAX_ITERATIONS"):
+        solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, max_iter=1, ramp="none", throw=True)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(tol=-1.0), "tol"), (dict(ramp=0), "ramp"), (dict(linear_solver="magic"), "linear_solver"),
+    (dict(hessian="approx"), "hessian"),
+])
+def test_bad_options_are_rejected(sheet, bad, match):
+    mesh, pinned = sheet
+    with pytest.raises(ValueError, match=match):
+        solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, **bad)
+
+
+def test_bad_inputs_are_rejected(sheet):
+    mesh, pinned = sheet
+    V = mesh.V_rest.copy()
+    V[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        solve_equilibrium(mesh, MAT, V, pinned)
+    with pytest.raises(ValueError, match="shape"):
+        solve_equilibrium(mesh, MAT, mesh.V_rest[:-1], pinned)
+    with pytest.raises(ValueError, match="pinned"):
+        solve_equilibrium(mesh, MAT, mesh.V_rest, pinned[:-1])
+    with pytest.raises(ValueError, match="Material.h"):
+        Material(h=-1e-3)
+    with pytest.raises(ValueError, match="Material.nu"):
+        Material(nu=0.7)
+
+
+def test_membrane_only_ablation_is_close_but_distinct(sheet, dome):
+    # h / L = 0.015: bending is a small (few %) correction to a membrane-dominated state
+    mesh, pinned = sheet
+    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, bending=False)
+    assert sol.converged
+    g = np.asarray(energy_gradient(mesh, MAT, sol.x, -800.0, bending=False)).reshape(-1, 3)
+    assert np.abs(g[~pinned]).max() < 1e-9
+    diff = np.abs(sol.x - dome.x).max()
+    assert 1e-7 < diff < 0.05 * np.abs(dome.x[:, 1]).max()
