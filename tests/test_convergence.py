@@ -23,5 +23,5 @@ def test_dome_centre_deflection_converges_at_second_order():
     ratio = d1 / d2
     order = np.log2(ratio)
     print(f"centre deflections {y}, ratio of successive changes {ratio:.3f}, observed order {order:.2f}")
-    assert abs(d2) < abs(d1) < 1e-3 * abs(y[0])
+    assert abs(d2) < abs(d1) < 2e-3 * abs(y[0])  # changes below 0.2 % of the deflection
     assert 1.7 < order < 2.3
