@@ -43,7 +43,7 @@ class NewtonOptions:
         linear_solver: "cholmod", "cg", "klu" or "scipy".
         hessian: "exact" (projected only as a fallback) or "projected" (always).
         armijo: sufficient-decrease constant.
-        progress: show a tqdm bar over load steps.
+        progress: show a tqdm bar over Newton iterations.
         throw: raise :class:`EquilibriumError` instead of returning a failed status.
     """
 
@@ -247,7 +247,7 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
     done, history, loads, iters, bisections = 0.0, [], [], 0, 0
     status = Status.CONVERGED
     E = r = float("nan")
-    bar = _progress(opts.progress, fractions)
+    prob.bar = _progress(opts.progress)
     while fractions:
         lam = fractions[0]
         params = ShellParams(params_full.material, params_full.p * lam, params_full.g, params_full.V_rest)
@@ -257,18 +257,16 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
             x, E, r, done = x_stage, E_s, r_s, lam
             loads.append(float(params.p))
             fractions.pop(0)
-            bar.update(1)
             continue
         if opts.ramp == "auto" and bisections < opts.max_bisections and stage_status is not Status.NONFINITE:
             bisections += 1
             fractions.insert(0, 0.5 * (done + lam))
-            bar.total += 1
             continue
         status, E, r = stage_status, E_s, r_s
         if stage_status is not Status.NONFINITE:
             x = x_stage
         break
-    bar.close()
+    prob.bar.close()
     timings = dict(prob.t, total=time.perf_counter() - t_start)
     sol = Solution(np.asarray(x).reshape(n, 3), status, iters, r, E, tuple(history), tuple(loads),
                    timings, dict(prob.stats, bisections=bisections))
@@ -298,24 +296,15 @@ def _newton(prob: _Problem, x, params, history):
         if not (np.isfinite(E_new) and np.isfinite(r_new)):
             return x, Status.NONFINITE, E, r, k + 1
         x, E, gf, r = x_new, E_new, gf_new, r_new
+        prob.bar.update(1)
+        prob.bar.set_postfix(p=f"{float(params.p):.4g} Pa", residual=f"{r:.2e} N", step=alpha)
         if alpha * float(jnp.max(jnp.abs(d))) < opts.step_tol and r >= opts.tol:
             return x, Status.LINE_SEARCH_FAILED, E, r, k + 1
     history.append(r)
     return x, (Status.CONVERGED if r < opts.tol else Status.MAX_ITERATIONS), E, r, opts.max_iter
 
 
-def _progress(enabled, fractions):
-    if enabled:
-        from tqdm.auto import tqdm
-        return tqdm(total=len(fractions), desc="load steps", unit="step")
-
-    class _Null:
-        total = 0
-
-        def update(self, _):
-            pass
-
-        def close(self):
-            pass
-
-    return _Null()
+def _progress(enabled):
+    """A tqdm bar over Newton iterations (residual and load in the postfix), or a no-op."""
+    from tqdm.auto import tqdm
+    return tqdm(desc="Newton", unit="it", disable=not enabled)
