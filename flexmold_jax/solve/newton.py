@@ -11,7 +11,6 @@ fails; an integer ramps in that many equal steps.
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 from functools import partial
 
@@ -19,20 +18,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..energy.api import _flat, shell_params, topology
+from ..energy.api import topology
 from ..energy.hessian import HessianPattern, assemble, element_hessians, hessian_pattern
-from ..energy.shell import ShellParams, Terms, terms_for, total_energy
-from ..material import Material
+from ..energy.shell import ShellParams, Terms, total_energy
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, solve_general, solve_spd
-from .solution import EquilibriumError, Solution, Status
+from .solution import Solution, Status
 
-__all__ = ["solve_equilibrium", "FreeSystem", "free_system", "NewtonOptions"]
+__all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions"]
 
 
 @dataclass(frozen=True)
 class NewtonOptions:
-    """Options of :func:`solve_equilibrium` (all keyword arguments there).
+    """Options of :func:`~flexmold_jax.solve_equilibrium` (all keyword arguments there).
 
     Attributes:
         tol: stop when max |free gradient| < tol, N.
@@ -209,40 +207,19 @@ def _load_schedule(ramp):
     return list(np.linspace(1.0 / ramp, 1.0, ramp))
 
 
-def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9.81, *,
-                      bending: bool = True, **options) -> Solution:
-    """Static equilibrium of the shell with pinned vertices (Dirichlet, no slip).
+def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.ndarray,
+                 opts: NewtonOptions) -> Solution:
+    """Newton on concrete inputs (the host-side driver behind :func:`solve_equilibrium`).
 
     Args:
-        mesh: membrane mesh with rest positions ``mesh.V_rest``.
-        material: :class:`~flexmold_jax.Material`.
-        V_init: (n, 3) start positions, m; pinned rows are the prescribed positions.
-        pinned: (n,) bool mask of pinned vertices (or an index array).
-        p: pressure, Pa (p < 0 suction, toward -y for +y faces).
-        g: gravity, m/s^2 (acting along -y).
-        bending: include bending (False: membrane-only ablation).
-        **options: fields of :class:`NewtonOptions` (tol, max_iter, ramp, linear_solver, ...).
-
-    Returns:
-        :class:`~flexmold_jax.solve.Solution`; check ``.converged`` / ``.status``.
-        It never holds NaN: on failure it is the last finite iterate with the
-        failure named (and :class:`EquilibriumError` is raised if ``throw=True``).
+        params: concrete :class:`ShellParams` (full load).
+        x0: (3n,) start positions, m; pinned entries are the prescribed positions.
+        pinned: (n,) bool mask.
     """
     t_start = time.perf_counter()
-    opts = NewtonOptions(**options)
-    x = _flat(mesh, V_init)
     n = mesh.n_vertices
-    pinned = np.asarray(pinned)
-    if pinned.dtype != bool:
-        mask = np.zeros(n, bool)
-        mask[pinned.astype(np.int64)] = True
-        pinned = mask
-    if pinned.shape != (n,):
-        raise ValueError(f"pinned must be a bool mask of shape ({n},), found {pinned.shape}")
-    params_full = shell_params(mesh, material, p, g)
-    terms = terms_for(params_full.material, p, g, bending)
+    x = jnp.asarray(x0, jnp.float64)
     prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts)
-
     fractions = _load_schedule(opts.ramp)
     done, history, loads, iters, bisections = 0.0, [], [], 0, 0
     status = Status.CONVERGED
@@ -250,12 +227,12 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
     prob.bar = _progress(opts.progress)
     while fractions:
         lam = fractions[0]
-        params = ShellParams(params_full.material, params_full.p * lam, params_full.g, params_full.V_rest)
-        x_stage, stage_status, E_s, r_s, k = _newton(prob, x, params, history)
+        stage = ShellParams(params.material, params.p * lam, params.g, params.V_rest)
+        x_stage, stage_status, E_s, r_s, k = _newton(prob, x, stage, history)
         iters += k
         if stage_status is Status.CONVERGED:
             x, E, r, done = x_stage, E_s, r_s, lam
-            loads.append(float(params.p))
+            loads.append(float(stage.p))
             fractions.pop(0)
             continue
         if opts.ramp == "auto" and bisections < opts.max_bisections and stage_status is not Status.NONFINITE:
@@ -268,14 +245,8 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
         break
     prob.bar.close()
     timings = dict(prob.t, total=time.perf_counter() - t_start)
-    sol = Solution(np.asarray(x).reshape(n, 3), status, iters, r, E, tuple(history), tuple(loads),
-                   timings, dict(prob.stats, bisections=bisections))
-    if not sol.converged:
-        if opts.throw:
-            raise EquilibriumError(sol)
-        warnings.warn(f"solve_equilibrium: {sol.status.name}: {sol.status.message}", RuntimeWarning,
-                      stacklevel=2)
-    return sol
+    return Solution(np.asarray(x).reshape(n, 3), status, iters, r, E, tuple(history), tuple(loads),
+                    timings, dict(prob.stats, bisections=bisections))
 
 
 def _newton(prob: _Problem, x, params, history):

@@ -48,6 +48,12 @@ class Solution:
         timings: seconds per phase (``energy_grad``, ``hessian``, ``linear_solve``,
             ``line_search``, ``total``).
         stats: counts (``factorizations``, ``projected``, ``shifted``, ``lu_fallbacks``).
+        stable: whether the exact free Hessian at ``x`` is positive definite (a
+            stable equilibrium; derivatives then use its Cholesky factor, else LU);
+            None when not checked (checked whenever derivatives are taken, or
+            with ``check_stability=True``).
+        context: what :func:`~flexmold_jax.solve.sensitivity_matrix` needs
+            (mesh, parameters, terms, pinned mask); not part of the result's value.
     """
 
     x: np.ndarray
@@ -59,6 +65,8 @@ class Solution:
     load_steps: tuple = ()
     timings: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    stable: bool | None = None
+    context: object = field(default=None, repr=False, compare=False)
 
     @property
     def converged(self) -> bool:
@@ -66,5 +74,6 @@ class Solution:
 
     def summary(self) -> str:
         t = self.timings.get("total", float("nan"))
+        stab = {True: ", stable", False: ", UNSTABLE (indefinite Hessian)", None: ""}[self.stable]
         return (f"{self.status.name}: {self.iterations} Newton iterations over {len(self.load_steps)} "
-                f"load steps, residual {self.residual:.2e} N, energy {self.energy:.6e} J, {t:.2f} s")
+                f"load steps, residual {self.residual:.2e} N, energy {self.energy:.6e} J, {t:.2f} s{stab}")
