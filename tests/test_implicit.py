@@ -185,3 +185,24 @@ def test_solve_inside_jit_gives_a_clear_error(setup):
     mesh, pinned = setup[0], setup[1]
     with pytest.raises(TypeError, match="outside"):
         jax.jit(lambda p: fm.solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p, G0).x)(P0)
+
+
+def test_repeated_gradients_do_not_recompile(setup):
+    import logging
+    mesh, pinned = setup[0], setup[1]
+    f = lambda p: jnp.sum(fm.solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p, G0).x[:, 1] ** 2)
+    jax.grad(f)(P0)
+    messages = []
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            messages.append(record.getMessage())
+
+    handler = Collect()
+    logging.getLogger("jax").addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            jax.grad(f)(P0 + 50.0)
+    finally:
+        logging.getLogger("jax").removeHandler(handler)
+    assert not [m for m in messages if "ompil" in m], messages[:5]

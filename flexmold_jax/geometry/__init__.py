@@ -1,0 +1,49 @@
+"""Geometry: B-spline curves and surfaces, curvature, fitting, panel library, mesh I/O.
+
+Conventions (see docs/geometry.md): metres, y up, float64; parameter domain
+[0, 1] / [0, 1]^2; unit normal = normalised S_u x S_v (panels: +y); curvature
+is positive where the surface bends towards the normal (deflated bowl: H > 0).
+"""
+from . import curvature, panels
+from .bspline import BSplineCurve, BSplineSurface, basis_functions, basis_matrices, clamped_knots, span_quadrature
+from .fitting import (
+    CurveFit,
+    SurfaceFit,
+    closest_points,
+    extend_surface,
+    fit_curve,
+    fit_surface,
+    lsq_surface,
+    plane_parameters,
+    triangulate,
+)
+from .io import load_panel, read_curve, read_mesh, read_surface, write_curve, write_mesh, write_surface
+from .panels import Panel
+
+__all__ = [
+    "BSplineCurve",
+    "BSplineSurface",
+    "basis_functions",
+    "basis_matrices",
+    "clamped_knots",
+    "span_quadrature",
+    "curvature",
+    "panels",
+    "Panel",
+    "CurveFit",
+    "SurfaceFit",
+    "closest_points",
+    "extend_surface",
+    "fit_curve",
+    "fit_surface",
+    "lsq_surface",
+    "plane_parameters",
+    "triangulate",
+    "load_panel",
+    "read_curve",
+    "read_mesh",
+    "read_surface",
+    "write_curve",
+    "write_mesh",
+    "write_surface",
+]
