@@ -25,7 +25,7 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["Mesh", "MeshError", "rectangle", "rectangle_by_edge"]
+__all__ = ["Mesh", "MeshError", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates"]
 
 
 class MeshError(ValueError):
@@ -129,6 +129,19 @@ class Mesh:
             raise MeshError(f"{unused.size} vertices belong to no face (first: {unused[:5].tolist()})")
         return cls(V, Fa.astype(np.int32), *_topology(Fa, n))
 
+    def restrict(self, faces) -> "Mesh":
+        """The elements ``faces`` (indices or mask) of this mesh, on the same vertex set.
+
+        Opposite vertices keep pointing into the full mesh, so every element
+        keeps its full bending stencil: the energy of the restricted mesh is the
+        sum of exactly those elements' energies. Used for sub-problems in which
+        all vertices outside the chosen elements are held fixed.
+        """
+        idx = np.asarray(faces)
+        idx = np.nonzero(idx)[0] if idx.dtype == bool else idx
+        return Mesh(self.V_rest, self.F[idx], self.edges, self.face_edges[idx], self.opposite[idx],
+                    self.boundary_edge, self.boundary_vertex)
+
     def with_rest(self, V_rest) -> "Mesh":
         """Same topology, new rest positions (validated for finiteness and shape)."""
         V = np.asarray(V_rest, dtype=np.float64)
@@ -196,22 +209,38 @@ def rectangle(width: float, depth: float, nx: int, nz: int, *, pattern: str = "r
         raise MeshError(f"need at least 2 x 2 grid nodes, found {nx} x {nz}")
     if not (width > 0 and depth > 0):
         raise MeshError(f"width and depth must be positive, found {width}, {depth}")
+    return grid(np.linspace(-width / 2, width / 2, nx), np.linspace(-depth / 2, depth / 2, nz),
+                pattern=pattern, jitter=jitter, seed=seed)
+
+
+def grid(xs, zs, *, pattern: str = "regular", jitter: float = 0.0, seed: int = 0) -> Mesh:
+    """Tensor-product triangulated grid on increasing coordinates ``xs`` (nx,), ``zs`` (nz,), m.
+
+    Same numbering, patterns and jitter as :func:`rectangle` (jitter relative to
+    the local spacing); graded grids come from :func:`graded_coordinates`.
+    """
+    xs, zs = np.asarray(xs, float), np.asarray(zs, float)
+    if xs.ndim != 1 or zs.ndim != 1 or xs.size < 2 or zs.size < 2:
+        raise MeshError(f"need at least 2 x 2 grid nodes, found {xs.shape} x {zs.shape}")
+    if np.any(np.diff(xs) <= 0) or np.any(np.diff(zs) <= 0):
+        raise MeshError("grid coordinates must be strictly increasing")
     if pattern not in ("regular", "alternating"):
         raise MeshError(f"pattern must be 'regular' or 'alternating', found {pattern!r}")
     if not 0 <= jitter < 0.5:
         raise MeshError(f"jitter must lie in [0, 0.5), found {jitter}")
-    xs = np.linspace(-width / 2, width / 2, nx)
-    zs = np.linspace(-depth / 2, depth / 2, nz)
+    nx, nz = xs.size, zs.size
     X, Z = np.meshgrid(xs, zs, indexing="ij")
     V = np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], axis=1)
     if jitter > 0:
         rng = np.random.default_rng(seed)
         inner = np.zeros((nx, nz), dtype=bool)
         inner[1:-1, 1:-1] = True
+        dx = np.minimum(np.diff(xs, prepend=np.inf), np.diff(xs, append=np.inf))
+        dz = np.minimum(np.diff(zs, prepend=np.inf), np.diff(zs, append=np.inf))
+        DX, DZ = np.meshgrid(dx, dz, indexing="ij")
         inner = inner.ravel()
-        dx, dz = width / (nx - 1), depth / (nz - 1)
-        V[inner, 0] += rng.uniform(-jitter, jitter, inner.sum()) * dx
-        V[inner, 2] += rng.uniform(-jitter, jitter, inner.sum()) * dz
+        V[inner, 0] += rng.uniform(-jitter, jitter, inner.sum()) * DX.ravel()[inner]
+        V[inner, 2] += rng.uniform(-jitter, jitter, inner.sum()) * DZ.ravel()[inner]
     i, j = np.meshgrid(np.arange(nx - 1), np.arange(nz - 1), indexing="ij")
     i, j = i.ravel(), j.ravel()
     v00, v01, v10, v11 = i * nz + j, i * nz + j + 1, (i + 1) * nz + j, (i + 1) * nz + j + 1
@@ -230,3 +259,30 @@ def rectangle_by_edge(width: float, depth: float, edge: float, **kwargs) -> Mesh
     nx = max(2, int(round(width / edge)) + 1)
     nz = max(2, int(round(depth / edge)) + 1)
     return rectangle(width, depth, nx, nz, **kwargs)
+
+
+def graded_coordinates(length: float, fine_edge: float, fine_half: float, coarse_edge: float,
+                       growth: float = 1.25) -> np.ndarray:
+    """Symmetric node coordinates on ``[-length/2, length/2]``, m.
+
+    Spacing ``fine_edge`` on ``[-fine_half, fine_half]``, then growing
+    geometrically by ``growth`` per cell up to ``coarse_edge`` toward the ends.
+    """
+    if not (0 < fine_edge <= coarse_edge and 0 <= fine_half < length / 2 and growth >= 1):
+        raise MeshError(f"need 0 < fine_edge <= coarse_edge, 0 <= fine_half < length/2, growth >= 1; found "
+                        f"{fine_edge}, {coarse_edge}, {fine_half}, {growth}")
+    half = length / 2
+    n_fine = max(1, int(np.ceil(fine_half / fine_edge)))
+    pos = list(np.linspace(0.0, n_fine * fine_edge, n_fine + 1))
+    h = fine_edge
+    while pos[-1] < half:
+        h = min(h * growth, coarse_edge)
+        pos.append(pos[-1] + h)
+    pos = np.array(pos)
+    if pos[-1] - half > 0 and len(pos) > 2:
+        # end exactly at the clamp: drop the overshoot and stretch the outer cells
+        pos = pos[:-1] if (half - pos[-2]) < 0.5 * (pos[-1] - pos[-2]) else pos
+        outer = pos > n_fine * fine_edge
+        span0 = pos[-1] - n_fine * fine_edge
+        pos[outer] = n_fine * fine_edge + (pos[outer] - n_fine * fine_edge) * (half - n_fine * fine_edge) / span0
+    return np.concatenate([-pos[:0:-1], pos])

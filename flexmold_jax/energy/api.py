@@ -26,13 +26,16 @@ def topology(mesh: Mesh) -> Topology:
     return memo["topology"]
 
 
-def shell_params(mesh: Mesh, material: Material, p=0.0, g=9.81, V_rest=None) -> ShellParams:
-    """Bundle the parameters as a pytree (float64 leaves unless already traced)."""
+def shell_params(mesh: Mesh, material: Material, p=0.0, g=9.81, V_rest=None, load=None) -> ShellParams:
+    """Bundle the parameters as a pytree (float64 leaves unless already traced).
+
+    ``load``: optional (n,) extra downward vertex loads, N (None: no term)."""
     if not isinstance(material, Material):
         raise TypeError(f"material must be a flexmold_jax.Material, found {type(material).__name__}")
     f64 = lambda v: v if isinstance(v, jax.core.Tracer) else jnp.asarray(v, jnp.float64)
     mat = jax.tree_util.tree_map(f64, material)
-    return ShellParams(mat, f64(p), f64(g), f64(mesh.V_rest if V_rest is None else V_rest))
+    return ShellParams(mat, f64(p), f64(g), f64(mesh.V_rest if V_rest is None else V_rest),
+                       None if load is None else f64(load))
 
 
 def _flat(mesh: Mesh, V):

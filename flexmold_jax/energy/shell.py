@@ -54,12 +54,15 @@ class ShellParams:
         p: pressure, Pa (p < 0 is suction, pulling the +y faces toward -y).
         g: gravitational acceleration, m/s^2, acting along -y.
         V_rest: (n, 3) rest positions, m.
+        load: optional (n,) extra vertical load per vertex, N, acting along -y
+            (e.g. the weight of a cast panel); None for none (not traced).
     """
 
     material: Material
     p: jax.Array
     g: jax.Array
     V_rest: jax.Array
+    load: jax.Array | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -146,6 +149,8 @@ def energy_parts_flat(x_flat, params: ShellParams, topo: Topology, terms: Terms)
         if terms.pressure else zero
     parts["gravity"] = gravity_energy(X[:, 1], vertex_areas(rest.dA, topo.F, X.shape[0]),
                                       mat.rho, mat.h, params.g) if terms.gravity else zero
+    if params.load is not None:
+        parts["gravity"] = parts["gravity"] + jnp.dot(params.load, X[:, 1])
     parts["total"] = parts["stretch"] + parts["bend"] + parts["pressure"] + parts["gravity"]
     return parts
 
@@ -159,4 +164,6 @@ def total_energy(x_flat, params: ShellParams, topo: Topology, terms: Terms):
     if terms.gravity:
         mat = params.material
         e = e + gravity_energy(X[:, 1], vertex_areas(rest.dA, topo.F, X.shape[0]), mat.rho, mat.h, params.g)
+    if params.load is not None:
+        e = e + jnp.dot(params.load, X[:, 1])
     return e

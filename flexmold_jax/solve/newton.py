@@ -110,12 +110,25 @@ _energy = jax.jit(total_energy, static_argnames="terms")
 
 
 @partial(jax.jit, static_argnames=("terms", "project", "nnz"))
+def _hessian_values(x, params, topo, scatter, terms, project, nnz):
+    """(nnz,) values of the full Hessian pattern (fixed shapes: compiled once per mesh)."""
+    return assemble(element_hessians(x, params, topo, terms, project=project), scatter, nnz)
+
+
+_take = jax.jit(lambda v, idx: v[idx])
+
+
 def _free_hessian(x, params, topo, scatter, sel, terms, project, nnz):
-    return assemble(element_hessians(x, params, topo, terms, project=project), scatter, nnz)[sel]
+    """Values of the free upper triangle (``sel`` of :class:`FreeSystem`)."""
+    return _take(_hessian_values(x, params, topo, scatter, terms, project, nnz), sel)
 
 
 class _Problem:
-    """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state)."""
+    """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state).
+
+    Free-DOF vectors live on the host (numpy), so a new pinned set (a contact
+    event) recompiles nothing but a gather.
+    """
 
     def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions):
         self.topo = topology(mesh)
@@ -125,24 +138,25 @@ class _Problem:
         self.scatter = jnp.asarray(self.pattern.scatter)
         self.sel = jnp.asarray(self.sys.sel)
         self.Ai, self.Aj = jnp.asarray(self.sys.Ai), jnp.asarray(self.sys.Aj)
-        self.free = jnp.asarray(self.sys.free)
+        self.free = self.sys.free
         self.opts = opts
+        self.bar = None
         self.t = dict(energy_grad=0.0, hessian=0.0, linear_solve=0.0, line_search=0.0)
         self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0)
 
     def value_grad(self, x, params):
+        """(energy J, free gradient (n_free,) N, its inf-norm) at flat positions x (numpy)."""
         t0 = time.perf_counter()
         E, g = _value_and_grad(x, params, self.topo, self.terms)
-        gf = g[self.free]
-        E, r = float(E), float(jnp.max(jnp.abs(gf))) if gf.size else 0.0
+        gf = np.asarray(g)[self.free]
+        r = float(np.max(np.abs(gf))) if gf.size else 0.0
         self.t["energy_grad"] += time.perf_counter() - t0
-        return E, gf, r
+        return float(E), gf, r
 
     def hessian(self, x, params, project):
         t0 = time.perf_counter()
-        Ax = _free_hessian(x, params, self.topo, self.scatter, self.sel, self.terms, project,
-                           self.pattern.nnz)
-        Ax.block_until_ready()
+        Ax = _free_hessian(x, params, self.topo, self.scatter, self.sel, self.terms, project, self.pattern.nnz)
+        Ax = np.asarray(Ax)
         self.t["hessian"] += time.perf_counter() - t0
         return Ax
 
@@ -150,45 +164,48 @@ class _Problem:
         t0 = time.perf_counter()
         try:
             self.stats["factorizations"] += 1
-            return solve_spd(self.Ai, self.Aj, Ax, b, self.opts.linear_solver)
+            return np.asarray(solve_spd(self.Ai, self.Aj, Ax, b, self.opts.linear_solver))
         finally:
             self.t["linear_solve"] += time.perf_counter() - t0
 
     def newton_step(self, x, params, gf):
         """A descent direction d (free DOFs) for the current iterate."""
+        descent = lambda d: bool(np.all(np.isfinite(d))) and float(d @ gf) < 0
         project = self.opts.hessian == "projected"
         Ax = self.hessian(x, params, project)
         try:
             d = self._solve(Ax, -gf)
-            if float(jnp.dot(d, gf)) < 0 and bool(jnp.all(jnp.isfinite(d))):
+            if descent(d):
                 return d
         except NotPositiveDefinite:
             pass
         if not project:  # exact Hessian indefinite: use the PSD-projected one
             self.stats["projected"] += 1
             Ax = self.hessian(x, params, True)
-        scale = float(jnp.mean(jnp.abs(Ax[self.sys.diag])))
+        scale = float(np.mean(np.abs(Ax[self.sys.diag])))
         for tau in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
-            A = Ax.at[self.sys.diag].add(tau * scale) if tau else Ax
+            A = Ax.copy()
+            A[self.sys.diag] += tau * scale
             self.stats["shifted"] += tau > 0
             try:
                 d = self._solve(A, -gf)
             except NotPositiveDefinite:
                 continue
-            if float(jnp.dot(d, gf)) < 0 and bool(jnp.all(jnp.isfinite(d))):
+            if descent(d):
                 return d
         self.stats["lu_fallbacks"] += 1
-        d = solve_general(self.Ai, self.Aj, Ax, -gf, "klu")
-        return d if float(jnp.dot(d, gf)) < 0 else -gf
+        d = np.asarray(solve_general(self.Ai, self.Aj, Ax, -gf, "klu"))
+        return d if descent(d) else -gf
 
     def line_search(self, x, params, E, gf, d):
         """Backtracking Armijo; returns (x_new, alpha) or (None, 0) on failure."""
         t0 = time.perf_counter()
-        slope = float(jnp.dot(gf, d))
+        slope = float(gf @ d)
         alpha = 1.0
         try:
             for _ in range(40):
-                x_new = x.at[self.free].add(alpha * d)
+                x_new = x.copy()
+                x_new[self.free] += alpha * d
                 E_new = float(_energy(x_new, params, self.topo, self.terms))
                 if np.isfinite(E_new) and (E_new <= E + self.opts.armijo * alpha * slope
                                            or abs(slope) < 1e-13 * max(abs(E), 1e-300)):
@@ -218,7 +235,7 @@ def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.n
     """
     t_start = time.perf_counter()
     n = mesh.n_vertices
-    x = jnp.asarray(x0, jnp.float64)
+    x = np.array(x0, dtype=np.float64).reshape(-1)
     prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts)
     fractions = _load_schedule(opts.ramp)
     done, history, loads, iters, bisections = 0.0, [], [], 0, 0
@@ -227,7 +244,7 @@ def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.n
     prob.bar = _progress(opts.progress)
     while fractions:
         lam = fractions[0]
-        stage = ShellParams(params.material, params.p * lam, params.g, params.V_rest)
+        stage = ShellParams(params.material, params.p * lam, params.g, params.V_rest, params.load)
         x_stage, stage_status, E_s, r_s, k = _newton(prob, x, stage, history)
         iters += k
         if stage_status is Status.CONVERGED:
@@ -269,7 +286,7 @@ def _newton(prob: _Problem, x, params, history):
         x, E, gf, r = x_new, E_new, gf_new, r_new
         prob.bar.update(1)
         prob.bar.set_postfix(p=f"{float(params.p):.4g} Pa", residual=f"{r:.2e} N", step=alpha)
-        if alpha * float(jnp.max(jnp.abs(d))) < opts.step_tol and r >= opts.tol:
+        if alpha * float(np.max(np.abs(d))) < opts.step_tol and r >= opts.tol:
             return x, Status.LINE_SEARCH_FAILED, E, r, k + 1
     history.append(r)
     return x, (Status.CONVERGED if r < opts.tol else Status.MAX_ITERATIONS), E, r, opts.max_iter

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..energy.api import topology
 from ..energy.hessian import hessian_pattern
-from ..solve.newton import _free_hessian
+from ..solve.newton import _hessian_values
 from .solution import Solution
 
 __all__ = ["sensitivity_matrix", "design_dofs"]
@@ -53,6 +53,5 @@ def sensitivity_matrix(solution: Solution, design=None) -> np.ndarray:
 
 
 def _full_hessian_values(ctx, pat):
-    all_slots = jnp.arange(pat.nnz, dtype=jnp.int32)
-    return _free_hessian(jnp.asarray(ctx.x), ctx.params, topology(ctx.mesh), jnp.asarray(pat.scatter),
-                         all_slots, ctx.terms, False, pat.nnz)
+    return _hessian_values(jnp.asarray(ctx.x), ctx.params, topology(ctx.mesh), jnp.asarray(pat.scatter),
+                           ctx.terms, False, pat.nnz)

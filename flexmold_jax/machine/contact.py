@@ -1,0 +1,59 @@
+"""Step-and-project no-slip contact with pipe surfaces (paper Eq. 3, 12; Sec. 5.3.2).
+
+The membrane may not come closer than R = r + h/2 to a support centerline.
+After each load step, every free vertex with distance d < R (+ tolerance) is
+projected to distance exactly R along its closest-point direction and becomes
+pinned (Dirichlet: it sticks, no slip) from then on. Distances are exact
+point-segment distances to the centerline polylines, vectorised in JAX.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["segment_distances", "project_to_pipes"]
+
+
+@jax.jit
+def _closest_on_segments(X, A, B):
+    """X (n, 3), segments A, B (S, 3) -> distance (n,), closest point (n, 3), segment (n,)."""
+    AB = B - A  # (S, 3)
+    t = jnp.einsum("nsk,sk->ns", X[:, None, :] - A[None], AB) / jnp.sum(AB * AB, axis=1)
+    t = jnp.clip(t, 0.0, 1.0)
+    C = A[None] + t[..., None] * AB[None]  # (n, S, 3)
+    d2 = jnp.sum((X[:, None, :] - C) ** 2, axis=2)
+    s = jnp.argmin(d2, axis=1)
+    c = jnp.take_along_axis(C, s[:, None, None], axis=1)[:, 0]
+    return jnp.sqrt(jnp.take_along_axis(d2, s[:, None], axis=1)[:, 0]), c, s
+
+
+def segment_distances(X, segments, chunk: int = 4096):
+    """Distances of points X (n, 3) to segments (S, 2, 3): (d (n,), closest (n, 3), segment id (n,))."""
+    X = np.asarray(X, dtype=np.float64)
+    A, B = jnp.asarray(segments[:, 0]), jnp.asarray(segments[:, 1])
+    out = [_closest_on_segments(jnp.asarray(X[i:i + chunk]), A, B) for i in range(0, X.shape[0], chunk)]
+    d, c, s = (np.concatenate([np.asarray(o[k]) for o in out]) for k in range(3))
+    return d, c, s
+
+
+def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0):
+    """Find penetrating free vertices and their projections onto the pipe surfaces.
+
+    Args:
+        X: (n, 3) positions, m.
+        free: (n,) bool, vertices that may come into contact.
+        segments: (S, 2, 3) centerline segments; seg_radius: (S,) contact radius R per segment, m.
+        tolerance: contact when d < R + tolerance, m.
+
+    Returns:
+        (hit (n,) bool, projected (n, 3) positions for the hits, segment id (n,),
+        penetration depth R - d (n,), m; <= 0 means no penetration).
+    """
+    d, c, s = segment_distances(X, segments)
+    R = seg_radius[s]
+    depth = R - d
+    hit = free & (d < R + tolerance)
+    direction = (X - c) / np.maximum(d, 1e-300)[:, None]
+    projected = np.where(hit[:, None], c + R[:, None] * direction, X)
+    return hit, projected, s, np.where(free, depth, -np.inf)

@@ -1,0 +1,294 @@
+"""Running the machine: inflate, then deflate onto the supports with step-and-project contact.
+
+:func:`deflate` follows the machine's own schedule (Sec. 4.1, Fig. 5): inflate
+(p > 0) until the membrane clears every support, then lower the pressure in
+steps with contact active. Three ways to stop: (a) at a given pressure p,
+(b) at the optimal pressure p* for a target (Eq. 11, :mod:`.pressure`),
+(c) in sensor mode, as the real machine is controlled, when the membrane height
+at a sensor point reaches a given value (the pressure that does it is reported).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..energy.api import shell_params
+from ..energy.shell import terms_for
+from ..solve.newton import NewtonOptions, newton_solve
+from ..solve.solution import Solution
+from .contact import project_to_pipes, segment_distances
+from .scene import MachineScene
+
+__all__ = ["Sensor", "DeflationResult", "DeflationError", "deflate", "height_at", "MachineRun"]
+
+
+class DeflationError(RuntimeError):
+    """The machine cannot be run as set up (supports not cleared, a step that never converges)."""
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Laser distance sensor: deflate until the membrane height at (x, z) reaches ``height``, m.
+
+    ``p_limit`` (Pa) is the lowest pressure the controller may reach.
+    """
+
+    x: float
+    z: float
+    height: float
+    p_limit: float = -5000.0
+    tol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class DeflationResult:
+    """Outcome of :func:`deflate`.
+
+    Attributes:
+        solution: the final :class:`~flexmold_jax.solve.Solution` (positions ``.x`` (n, 3)).
+        pinned: (n,) bool, clamp and contact vertices.
+        contact_curve: (n,) int, support id per vertex in contact, -1 otherwise.
+        pressure: the pressure of the final state, Pa.
+        inflate_pressure: the pressure at which the membrane cleared the supports, Pa.
+        events: contact events, dicts with step, pressure, vertex, curve.
+        steps: per load step: pressure, Newton iterations, new contacts, deepest penetration.
+        timings: seconds (inflate, deflate, total).
+        sensor_height: membrane height at the sensor, m (sensor mode), else None.
+    """
+
+    solution: Solution
+    pinned: np.ndarray
+    contact_curve: np.ndarray
+    pressure: float
+    inflate_pressure: float
+    events: tuple = ()
+    steps: tuple = ()
+    timings: dict = field(default_factory=dict)
+    sensor_height: float | None = None
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.asarray(self.solution.x)
+
+    @property
+    def contact(self) -> np.ndarray:
+        return self.contact_curve >= 0
+
+
+def height_at(X, F, xz) -> np.ndarray:
+    """Height y of the membrane (n, 3) positions / (m, 3) faces above the points xz (k, 2), m.
+
+    Assumes the membrane is a height field near those points; NaN where no face lies above.
+    """
+    X, F, P = np.asarray(X), np.asarray(F), np.atleast_2d(np.asarray(xz, dtype=float))
+    tri = X[F][:, :, [0, 2]]
+    k = min(16, F.shape[0])
+    _, cand = cKDTree(tri.mean(axis=1)).query(P, k=k)
+    out = np.full(P.shape[0], np.nan)
+    for c in range(k):
+        f = cand[:, c]
+        a, b, cc = tri[f, 0], tri[f, 1], tri[f, 2]
+        v0, v1, v2 = b - a, cc - a, P - a
+        den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+        l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+        l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+        inside = np.isnan(out) & (l1 >= -1e-12) & (l2 >= -1e-12) & (l1 + l2 <= 1 + 1e-12)
+        y = X[F[f], 1]
+        out = np.where(inside, (1 - l1 - l2) * y[:, 0] + l1 * y[:, 1] + l2 * y[:, 2], out)
+    return out
+
+
+class MachineRun:
+    """Host-side state of one machine run: mesh, parameters, pinned set, contact bookkeeping."""
+
+    def __init__(self, scene: MachineScene, progress: bool = False):
+        self.scene = scene
+        self.mesh = scene.mesh
+        self.segments, self.seg_curve, self.seg_radius = scene.segments
+        mat = scene.material_model
+        self.load = None
+        if scene.panel_weight > 0:
+            area = np.zeros(self.mesh.n_vertices)
+            x = self.mesh.V_rest[self.mesh.F]
+            A = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+            np.add.at(area, self.mesh.F.ravel(), np.repeat(A / 3, 3))
+            self.load = scene.panel_weight * area * scene.panel_mask()
+        self.params = lambda p: shell_params(self.mesh, mat, p, scene.gravity, load=self.load)
+        self.terms = terms_for(mat, 1.0, scene.gravity, scene.bending)
+        self.opts = NewtonOptions(tol=scene.tol, ramp="none", max_iter=80, progress=False)
+        self.pinned = self.mesh.boundary_vertex.copy()
+        self.curve = np.full(self.mesh.n_vertices, -1)
+        self.events, self.steps = [], []
+        self.bar = None
+        if progress:
+            from tqdm.auto import tqdm
+            self.bar = tqdm(desc="deflating", unit="step")
+
+    def solve(self, x, p, pinned=None) -> Solution:
+        pinned = self.pinned if pinned is None else pinned
+        return newton_solve(self.mesh, self.params(p), self.terms, jnp.asarray(np.reshape(x, -1)), pinned, self.opts)
+
+    def distances(self, X):
+        return segment_distances(X, self.segments)[0] - self.seg_radius.min()
+
+    def inflate(self) -> tuple[Solution, float]:
+        sched = self.scene.schedule
+        p = sched.inflate_pressure
+        pts = np.concatenate([s.array for s in self.scene.supports])
+        R = self.seg_radius.max()
+        while p <= sched.max_inflate_pressure:
+            sol = self.solve(self.mesh.V_rest, p)
+            if sol.converged:
+                above = height_at(sol.x, self.mesh.F, pts[:, [0, 2]]) - pts[:, 1]
+                gap = self.distances(sol.x)
+                if np.all(above > R + sched.clearance) and np.all(gap[~self.pinned] > sched.clearance):
+                    return sol, p
+            p *= 2
+        raise DeflationError(f"inflation up to {sched.max_inflate_pressure:g} Pa does not clear the supports: they stand "
+                             "too high (lower them, or raise schedule.max_inflate_pressure)")
+
+    def step_to(self, x, p, step_index):
+        """Solve at pressure p from x with contact; returns (solution, depth before projection) or None."""
+        sol = self.solve(x, p)
+        if not sol.converged:
+            return None, np.inf
+        hit, proj, seg, depth = project_to_pipes(np.asarray(sol.x), ~self.pinned, self.segments, self.seg_radius,
+                                                 self.scene.contact.tolerance)
+        return sol, float(depth.max(initial=-np.inf))
+
+    def project_and_pin(self, sol, p, step_index) -> Solution:
+        for _ in range(self.scene.contact.max_rounds):
+            X = np.asarray(sol.x).copy()
+            hit, proj, seg, _ = project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius,
+                                                 self.scene.contact.tolerance)
+            if not hit.any():
+                return sol
+            X[hit] = proj[hit]
+            self.pinned = self.pinned | hit
+            self.curve[hit] = self.seg_curve[seg[hit]]
+            self.events += [dict(step=step_index, pressure=float(p), vertex=int(v), curve=int(self.curve[v]))
+                            for v in np.nonzero(hit)[0]]
+            sol = self.solve(X, p)
+            if not sol.converged:
+                raise DeflationError(f"re-solve after contact projection failed at {p:g} Pa: {sol.status.name}")
+        raise DeflationError(f"contact did not settle after {self.scene.contact.max_rounds} projection rounds at {p:g} Pa")
+
+    def lower(self, sol, p_from, p_to, stop=None):
+        """Deflate from the state ``sol`` at ``p_from`` to ``p_to`` (< p_from) in adaptive steps.
+
+        ``stop(sol) -> bool`` ends the descent early (sensor mode). Returns (solution, pressure).
+        """
+        sched = self.scene.schedule
+        step = sched.step
+        p = p_from
+        while p > p_to + 1e-9:
+            p_next = max(p - step, p_to)
+            trial, depth = self.step_to(sol.x, p_next, len(self.steps))
+            too_deep = sched.adaptive and depth > sched.max_penetration
+            if (trial is None or too_deep) and step > sched.min_step * (1 + 1e-9):
+                step = max(step / 2, sched.min_step)
+                continue
+            if trial is None:
+                raise DeflationError(f"Newton failed at {p_next:g} Pa even with the minimum step {sched.min_step:g} Pa")
+            n_before = len(self.events)
+            sol = self.project_and_pin(trial, p_next, len(self.steps))
+            self.steps.append(dict(pressure=float(p_next), iterations=int(trial.iterations),
+                                   new_contacts=len(self.events) - n_before, max_penetration_m=max(depth, 0.0)))
+            if self.bar is not None:
+                self.bar.update(1)
+                self.bar.set_postfix(p=f"{p_next:.1f} Pa", contacts=int((self.curve >= 0).sum()))
+            p = p_next
+            if sched.adaptive and depth < sched.max_penetration / 4:
+                step = min(2 * step, sched.step)
+            if stop is not None and stop(sol):
+                break
+        return sol, p
+
+    def result(self, sol, p, p_inflate, timings, sensor_height=None) -> DeflationResult:
+        if self.bar is not None:
+            self.bar.close()
+        return DeflationResult(sol, self.pinned.copy(), self.curve.copy(), float(p), float(p_inflate),
+                               tuple(self.events), tuple(self.steps), timings, sensor_height)
+
+
+def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, target=None, *,
+            progress: bool = False) -> DeflationResult:
+    """Run the machine: inflate, then deflate onto the supports.
+
+    Args:
+        scene: the :class:`~flexmold_jax.machine.MachineScene`.
+        p: final pressure, Pa (default ``scene.pressure``).
+        sensor: a :class:`Sensor`: deflate until the membrane height there
+            reaches ``sensor.height`` (the reported pressure is the one that does it).
+        target: a :class:`~flexmold_jax.machine.Target`: deflate to the optimal
+            pressure p* for it (Eq. 11; see :func:`~flexmold_jax.machine.optimal_pressure`).
+        progress: tqdm bar over load steps.
+
+    Returns:
+        :class:`DeflationResult`. Raises :class:`DeflationError` when the
+        supports cannot be cleared or a step cannot be solved.
+    """
+    if sum(v is not None for v in (p, sensor, target)) > 1:
+        raise ValueError("give at most one of p, sensor, target")
+    if target is not None:
+        from .pressure import optimal_pressure
+        return optimal_pressure(scene, target, progress=progress).deflation
+    t0 = time.perf_counter()
+    run = MachineRun(scene, progress)
+    sol, p_inf = run.inflate()
+    t1 = time.perf_counter()
+    if sensor is None:
+        p_final = scene.pressure if p is None else float(p)
+        if not np.isfinite(p_final) or p_final >= p_inf:
+            raise ValueError(f"the final pressure must be finite and below the inflation pressure {p_inf:g} Pa, found {p_final}")
+        sol, p_end = run.lower(sol, p_inf, p_final)
+        return run.result(sol, p_end, p_inf, dict(inflate=t1 - t0, deflate=time.perf_counter() - t1,
+                                                  total=time.perf_counter() - t0))
+    sol, p_end, h = _sensor_descent(run, sol, p_inf, sensor)
+    return run.result(sol, p_end, p_inf, dict(inflate=t1 - t0, deflate=time.perf_counter() - t1,
+                                              total=time.perf_counter() - t0), sensor_height=h)
+
+
+def _sensor_descent(run: MachineRun, sol, p_inf, sensor: Sensor):
+    """Deflate until the height at the sensor drops to sensor.height, then bisect the last step."""
+    F = run.mesh.F
+    h_of = lambda s: float(height_at(s.x, F, [[sensor.x, sensor.z]])[0])
+    if not np.isfinite(h_of(sol)):
+        raise ValueError(f"sensor point ({sensor.x}, {sensor.z}) lies outside the membrane")
+    if h_of(sol) <= sensor.height:
+        raise DeflationError(f"the inflated membrane is already below the sensor target {sensor.height} m")
+    prev = {"sol": sol, "p": p_inf, "pinned": run.pinned.copy(), "curve": run.curve.copy(), "n_events": 0}
+
+    def stop(s):
+        if h_of(s) <= sensor.height:
+            return True
+        prev.update(sol=s, p=run.steps[-1]["pressure"], pinned=run.pinned.copy(), curve=run.curve.copy(),
+                    n_events=len(run.events))
+        return False
+
+    s, p = run.lower(sol, p_inf, sensor.p_limit, stop=stop)
+    if h_of(s) > sensor.height:
+        raise DeflationError(f"the sensor height {sensor.height} m is not reached down to {sensor.p_limit:g} Pa")
+    lo, hi = p, prev["p"]  # height(lo) <= target < height(hi)
+    best = s
+    for _ in range(60):
+        if abs(h_of(best) - sensor.height) <= sensor.tol or hi - lo < 1e-6:
+            break
+        mid = 0.5 * (lo + hi)
+        run.pinned, run.curve = prev["pinned"].copy(), prev["curve"].copy()
+        del run.events[prev["n_events"]:]
+        trial, _ = run.step_to(prev["sol"].x, mid, len(run.steps))
+        if trial is None:
+            raise DeflationError(f"Newton failed at {mid:g} Pa during the sensor bisection")
+        trial = run.project_and_pin(trial, mid, len(run.steps))
+        best, p = trial, mid
+        if h_of(trial) > sensor.height:
+            hi = mid
+            prev.update(sol=trial, p=mid, pinned=run.pinned.copy(), curve=run.curve.copy(), n_events=len(run.events))
+        else:
+            lo = mid
+    return best, p, h_of(best)

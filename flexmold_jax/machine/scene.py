@@ -1,0 +1,304 @@
+"""The flexible-mold machine (paper Sec. 3, 4.1, 5.1): membrane, supports, pressure schedule.
+
+Machine coordinates: the membrane's clamp plane is y = 0, the membrane covers
+``[-width/2, width/2] x [-depth/2, depth/2]`` in x-z (660 x 880 mm), y is up and
+the rest faces point +y; the vacuum box is below. Support boards stand inside
+the box; only their bullnose top edges touch the membrane, modelled as pipe
+surfaces of radius r around 3D centerlines (polylines here). The membrane's
+midsurface touches a pipe at distance R = r + h/2 from its centerline.
+
+Choices where the paper is ambiguous (each a config option):
+
+* Support height vs the clamp plane: centerlines may sit anywhere in
+  ``y`` in ``[-box_depth, max_support_height]``; the paper raises the curves'
+  centroid by h0 (Eq. 7) above the clamp plane to pre-stretch the membrane, so
+  positive heights are normal. The membrane is first inflated (p > 0) until it
+  clears every support, then deflated onto them, as the machine is run.
+* The contact test: a free vertex is in contact when its distance to a
+  centerline is below R (``contact.tolerance`` loosens this); it is projected to
+  distance R along its closest-point direction and pinned (no slip) from then
+  on (the paper's step-and-project, Sec. 5.3.2).
+* Load steps: the deflation step is halved whenever a step would push a vertex
+  deeper than ``schedule.max_penetration`` into a pipe, so contact is detected
+  where it starts rather than where a big step lands.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Literal
+
+import numpy as np
+
+from ..material import Material
+from ..mesh import Mesh, graded_coordinates, grid
+
+__all__ = ["MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig", "MachineScene",
+           "load_scene", "default_scene", "square_supports"]
+
+
+def _require(ok: bool, message: str):
+    if not ok:
+        raise ValueError(message)
+
+
+@dataclass(frozen=True)
+class MembraneConfig:
+    """Membrane size and mesh.
+
+    Attributes:
+        width, depth: clamp frame inner size along x and z, m (paper: 0.66 x 0.88).
+        edge: mesh edge length, m (in the fine region when graded).
+        coarse_edge: edge length toward the clamp, m; None for a uniform mesh.
+        fine_half_size: half-size of the square fine region around the centre, m.
+        pattern: triangulation pattern, "alternating" (symmetric) or "regular".
+    """
+
+    width: float = 0.66
+    depth: float = 0.88
+    edge: float = 0.01
+    coarse_edge: float | None = None
+    fine_half_size: float = 0.17
+    pattern: Literal["regular", "alternating"] = "alternating"
+
+    def __post_init__(self):
+        _require(self.width > 0 and self.depth > 0, f"membrane size must be positive, found {self.width} x {self.depth}")
+        _require(0 < self.edge <= min(self.width, self.depth) / 4, f"membrane.edge must be in (0, size/4], found {self.edge}")
+        _require(self.coarse_edge is None or self.coarse_edge >= self.edge,
+                 f"membrane.coarse_edge must be >= edge, found {self.coarse_edge}")
+        _require(0 < self.fine_half_size < min(self.width, self.depth) / 2,
+                 f"membrane.fine_half_size must be in (0, size/2), found {self.fine_half_size}")
+
+
+@dataclass(frozen=True)
+class MaterialConfig:
+    """Silicone membrane (paper Sec. 5.1): E Pa, nu, thickness h m, density rho kg/m^3."""
+
+    E: float = 1.2e6
+    nu: float = 0.5
+    h: float = 3e-3
+    rho: float = 1190.0
+
+    def material(self) -> Material:
+        return Material(self.E, self.nu, self.h, self.rho)
+
+    def __post_init__(self):
+        self.material()  # validates
+
+
+@dataclass(frozen=True)
+class Support:
+    """One support board: its bullnose centerline (k, 3) polyline, m, and radius r, m."""
+
+    points: tuple[tuple[float, float, float], ...]
+    radius: float = 0.005
+
+    def __post_init__(self):
+        P = np.asarray(self.points, dtype=float)
+        _require(P.ndim == 2 and P.shape[1] == 3 and P.shape[0] >= 2,
+                 f"support points must be a list of >= 2 [x, y, z] triples, found shape {P.shape}")
+        _require(bool(np.all(np.isfinite(P))), "support points contain NaN or inf")
+        _require(bool(np.all(np.linalg.norm(np.diff(P, axis=0), axis=1) > 0)), "support points repeat a point")
+        _require(np.isfinite(self.radius) and self.radius > 0, f"support radius must be positive, found {self.radius}")
+
+    @property
+    def array(self) -> np.ndarray:
+        return np.asarray(self.points, dtype=float)
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How the machine is run: inflate until the membrane clears the supports, then deflate.
+
+    Attributes:
+        inflate_pressure: first inflation pressure tried, Pa (> 0); doubled until
+            the inflated membrane clears every support by ``clearance``.
+        max_inflate_pressure: give up (error) above this, Pa.
+        clearance: required gap between the inflated membrane and the pipes, m.
+        step: initial deflation step, Pa.
+        min_step: smallest step the adaptive halving may take, Pa.
+        max_penetration: a step that pushes a free vertex deeper than this into
+            a pipe is retried at half the step, m.
+        adaptive: halve/grow steps (False: fixed steps of ``step``).
+    """
+
+    inflate_pressure: float = 400.0
+    max_inflate_pressure: float = 20000.0
+    clearance: float = 0.002
+    step: float = 200.0
+    min_step: float = 2.0
+    max_penetration: float = 0.0015
+    adaptive: bool = True
+
+    def __post_init__(self):
+        _require(0 < self.inflate_pressure <= self.max_inflate_pressure,
+                 f"need 0 < inflate_pressure <= max_inflate_pressure, found {self.inflate_pressure}, {self.max_inflate_pressure}")
+        _require(self.step > 0 and 0 < self.min_step <= self.step, f"need 0 < min_step <= step, found {self.min_step}, {self.step}")
+        _require(self.max_penetration > 0 and self.clearance >= 0, "max_penetration must be > 0 and clearance >= 0")
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Step-and-project contact: ``tolerance`` m widens the contact test d < R + tolerance."""
+
+    tolerance: float = 0.0
+    max_rounds: int = 30
+
+    def __post_init__(self):
+        _require(self.tolerance >= 0 and self.max_rounds >= 1, "contact.tolerance >= 0 and max_rounds >= 1 required")
+
+
+@dataclass(frozen=True)
+class MachineScene:
+    """A complete machine set-up (loadable from TOML with :func:`load_scene`).
+
+    Attributes:
+        supports: the support boards (typically four).
+        pressure: target pressure, Pa (< 0: suction).
+        gravity: m/s^2 (0 switches gravity off).
+        panel_half_size: (x, z) half-extent of the panel region, m, for error
+            metrics and the panel weight.
+        panel_weight: optional weight of a cast panel on its region, N/m^2 (paper: 70).
+        box_depth: depth of the vacuum box below the clamp plane, m.
+        max_support_height: highest a centerline may stand above the clamp plane, m.
+        bending: include bending (False: membrane-only ablation).
+        tol: Newton tolerance on the free-gradient inf-norm, N.
+    """
+
+    supports: tuple[Support, ...]
+    membrane: MembraneConfig = field(default_factory=MembraneConfig)
+    material: MaterialConfig = field(default_factory=MaterialConfig)
+    schedule: Schedule = field(default_factory=Schedule)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    pressure: float = -1000.0
+    gravity: float = 9.81
+    panel_half_size: tuple[float, float] = (0.1025, 0.1025)
+    panel_weight: float = 0.0
+    box_depth: float = 0.3
+    max_support_height: float = 0.15
+    bending: bool = True
+    tol: float = 1e-9
+
+    def __post_init__(self):
+        _require(len(self.supports) >= 1, "a scene needs at least one support")
+        _require(np.isfinite(self.pressure) and np.isfinite(self.gravity), "pressure and gravity must be finite")
+        _require(self.gravity >= 0 and self.panel_weight >= 0 and self.box_depth > 0, "gravity, panel_weight >= 0; box_depth > 0")
+        _require(self.tol > 0, f"tol must be positive, found {self.tol}")
+        w, d = self.membrane.width / 2, self.membrane.depth / 2
+        for i, s in enumerate(self.supports):
+            P = s.array
+            R = s.radius + self.material.h / 2
+            _require(bool(np.all(np.abs(P[:, 0]) <= w - R) and np.all(np.abs(P[:, 2]) <= d - R)),
+                     f"support {i} leaves the box footprint |x| <= {w - R:.4f}, |z| <= {d - R:.4f} m")
+            _require(bool(np.all(P[:, 1] <= self.max_support_height) and np.all(P[:, 1] >= -self.box_depth)),
+                     f"support {i} must stay within -box_depth <= y <= max_support_height "
+                     f"({-self.box_depth}, {self.max_support_height}) m, found y in [{P[:, 1].min():.4f}, {P[:, 1].max():.4f}]")
+        _check_no_crossings([s.array for s in self.supports])
+
+    @property
+    def material_model(self) -> Material:
+        return self.material.material()
+
+    def contact_radius(self, i: int = 0) -> float:
+        """R = r + h/2 of support i, m."""
+        return self.supports[i].radius + self.material.h / 2
+
+    @cached_property
+    def mesh(self) -> Mesh:
+        """The membrane mesh (uniform or graded; boundary = clamp)."""
+        m = self.membrane
+        if m.coarse_edge is None or m.coarse_edge == m.edge:
+            nx = max(2, int(round(m.width / m.edge)) + 1)
+            nz = max(2, int(round(m.depth / m.edge)) + 1)
+            xs, zs = np.linspace(-m.width / 2, m.width / 2, nx), np.linspace(-m.depth / 2, m.depth / 2, nz)
+        else:
+            xs = graded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge)
+            zs = graded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge)
+        return grid(xs, zs, pattern=m.pattern)
+
+    @property
+    def segments(self):
+        """(S, 2, 3) centerline segments, (S,) support id, (S,) contact radius R, m."""
+        segs, ids, radii = [], [], []
+        for i, s in enumerate(self.supports):
+            P = s.array
+            segs.append(np.stack([P[:-1], P[1:]], 1))
+            ids.append(np.full(P.shape[0] - 1, i))
+            radii.append(np.full(P.shape[0] - 1, self.contact_radius(i)))
+        return np.concatenate(segs), np.concatenate(ids), np.concatenate(radii)
+
+    def panel_mask(self, x=None) -> np.ndarray:
+        """(n,) bool: vertices whose rest x-z position lies in the panel region."""
+        V = self.mesh.V_rest if x is None else x
+        hx, hz = self.panel_half_size
+        return (np.abs(V[:, 0]) <= hx) & (np.abs(V[:, 2]) <= hz)
+
+
+def _check_no_crossings(curves):
+    """Reject supports whose x-z projections cross (touching ends are allowed)."""
+    for a in range(len(curves)):
+        for b in range(a + 1, len(curves)):
+            A, B = curves[a][:, [0, 2]], curves[b][:, [0, 2]]
+            p, r = A[:-1, None], (A[1:] - A[:-1])[:, None]
+            q, s = B[None, :-1], (B[1:] - B[:-1])[None]
+            den = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((q - p)[..., 0] * s[..., 1] - (q - p)[..., 1] * s[..., 0]) / den
+                u = ((q - p)[..., 0] * r[..., 1] - (q - p)[..., 1] * r[..., 0]) / den
+            eps = 1e-6
+            crossing = (np.abs(den) > 1e-14) & (t > eps) & (t < 1 - eps) & (u > eps) & (u < 1 - eps)
+            if crossing.any():
+                raise ValueError(f"supports {a} and {b} cross each other (in the x-z plane)")
+
+
+def square_supports(half: float = 0.13, height: float = 0.05, sag_radius: float = 1.5, corner_gap: float = 0.015,
+                    samples: int = 25, radius: float = 0.005) -> tuple[Support, ...]:
+    """Four gently curved boards around a square: centerlines on the planes x, z = +-half.
+
+    Each centerline dips toward its middle like a section of a bowl of radius
+    ``sag_radius``: y = height + (s^2 - half^2) / (2 sag_radius), s along the board;
+    boards stop ``corner_gap`` short of the corners.
+    """
+    s = np.linspace(-half + corner_gap, half - corner_gap, samples)
+    y = height + (s**2 - half**2) / (2 * sag_radius)
+    sides = [np.stack([np.full_like(s, half), y, s], 1), np.stack([s, y, np.full_like(s, half)], 1),
+             np.stack([np.full_like(s, -half), y, s], 1), np.stack([s, y, np.full_like(s, -half)], 1)]
+    return tuple(Support(tuple(map(tuple, P.tolist())), radius) for P in sides)
+
+
+def default_scene(**overrides) -> MachineScene:
+    """The default scene: four gently curved supports around a 205 x 205 mm panel region, p = -1000 Pa."""
+    kw = dict(supports=square_supports(), membrane=MembraneConfig())
+    kw.update(overrides)
+    return MachineScene(**kw)
+
+
+def load_scene(path) -> MachineScene:
+    """Read a :class:`MachineScene` from TOML (unknown keys and bad values are errors).
+
+    Supports are given as ``[[supports]]`` tables with ``points = [[x, y, z], ...]``
+    and optional ``radius``; or leave ``supports`` out and give ``[square]`` with
+    the keywords of :func:`square_supports`.
+    """
+    import tomllib
+    from pathlib import Path
+
+    from ..config import ConfigError, from_dict
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"scene file not found: {path}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+    square = data.pop("square", None)
+    if square is not None:
+        if "supports" in data:
+            raise ConfigError(f"{path.name}: give either [square] or [[supports]], not both")
+        try:
+            data["supports"] = [dict(points=[list(p) for p in s.points], radius=s.radius)
+                                for s in square_supports(**square)]
+        except TypeError as err:
+            raise ConfigError(f"{path.name}.square: {err}") from None
+    return from_dict(MachineScene, data, where=path.name)
