@@ -23,21 +23,31 @@ def _closest_on_segments(X, A, B):
     t = jnp.clip(t, 0.0, 1.0)
     C = A[None] + t[..., None] * AB[None]  # (n, S, 3)
     d2 = jnp.sum((X[:, None, :] - C) ** 2, axis=2)
-    s = jnp.argmin(d2, axis=1)
+    order = jnp.argsort(d2, axis=1)[:, :2]
+    s, s2 = order[:, 0], order[:, -1]
     c = jnp.take_along_axis(C, s[:, None, None], axis=1)[:, 0]
-    return jnp.sqrt(jnp.take_along_axis(d2, s[:, None], axis=1)[:, 0]), c, s
+    c2 = jnp.take_along_axis(C, s2[:, None, None], axis=1)[:, 0]
+    d2a = jnp.take_along_axis(d2, s[:, None], axis=1)[:, 0]
+    d2b = jnp.take_along_axis(d2, s2[:, None], axis=1)[:, 0]
+    # a point above a kink is equidistant from both segments: take the mean
+    # foot point, so mirror-symmetric inputs give mirror-symmetric projections
+    tie = (d2b - d2a <= 1e-9 * d2a) & (jnp.sum((c - c2) ** 2, axis=1) > 0)
+    c = jnp.where(tie[:, None], 0.5 * (c + c2), c)
+    return jnp.sqrt(jnp.sum((X - c) ** 2, axis=1)), c, s
 
 
 def segment_distances(X, segments, chunk: int = 4096):
     """Distances of points X (n, 3) to segments (S, 2, 3): (d (n,), closest (n, 3), segment id (n,))."""
-    X = np.asarray(X, dtype=np.float64)
+    X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+    if X.shape[0] == 0:
+        return np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
     A, B = jnp.asarray(segments[:, 0]), jnp.asarray(segments[:, 1])
     out = [_closest_on_segments(jnp.asarray(X[i:i + chunk]), A, B) for i in range(0, X.shape[0], chunk)]
     d, c, s = (np.concatenate([np.asarray(o[k]) for o in out]) for k in range(3))
     return d, c, s
 
 
-def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0):
+def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None):
     """Find penetrating free vertices and their projections onto the pipe surfaces.
 
     Args:
@@ -45,15 +55,31 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0):
         free: (n,) bool, vertices that may come into contact.
         segments: (S, 2, 3) centerline segments; seg_radius: (S,) contact radius R per segment, m.
         tolerance: contact when d < R + tolerance, m.
+        edges: optional (E, 2) mesh edges for the *edge* contact test: an edge
+            whose interior passes inside a pipe (sampled at 1/4, 1/2, 3/4) makes
+            its free endpoint nearer the pipe a contact too. On meshes coarser
+            than the pipe this closes the contact line that the vertex test misses.
 
     Returns:
         (hit (n,) bool, projected (n, 3) positions for the hits, segment id (n,),
         penetration depth R - d (n,), m; <= 0 means no penetration).
+        A hit is projected onto the pipe of its nearest segment; near a kink of
+        a polyline a neighbouring segment can then be nearer by a few 1e-8 m
+        (the polyline's angle squared times R), far below the 1e-6 m tolerance.
     """
     d, c, s = segment_distances(X, segments)
     R = seg_radius[s]
     depth = R - d
     hit = free & (d < R + tolerance)
+    if edges is not None:
+        a, b = edges[:, 0], edges[:, 1]
+        first, second = np.where(d[a] <= d[b], a, b), np.where(d[a] <= d[b], b, a)
+        pick = np.where(free[first], first, second)  # the free endpoint nearer the pipe
+        for t in (0.25, 0.5, 0.75):
+            de, _, se = segment_distances((1 - t) * X[a] + t * X[b], segments)
+            inside = (de < seg_radius[se] + tolerance) & free[pick]
+            hit[pick[inside]] = True
+            np.maximum.at(depth, pick[inside], (seg_radius[se] - de)[inside])
     direction = (X - c) / np.maximum(d, 1e-300)[:, None]
     projected = np.where(hit[:, None], c + R[:, None] * direction, X)
     return hit, projected, s, np.where(free, depth, -np.inf)

@@ -54,7 +54,8 @@ class DeflationResult:
         contact_curve: (n,) int, support id per vertex in contact, -1 otherwise.
         pressure: the pressure of the final state, Pa.
         inflate_pressure: the pressure at which the membrane cleared the supports, Pa.
-        events: contact events, dicts with step, pressure, vertex, curve.
+        events: contact events, dicts with step, pressure, vertex, curve and the
+            position the vertex was projected to (and stays at), m.
         steps: per load step: pressure, Newton iterations, new contacts, deepest penetration.
         timings: seconds (inflate, deflate, total).
         sensor_height: membrane height at the sensor, m (sensor mode), else None.
@@ -156,22 +157,25 @@ class MachineRun:
         sol = self.solve(x, p)
         if not sol.converged:
             return None, np.inf
-        hit, proj, seg, depth = project_to_pipes(np.asarray(sol.x), ~self.pinned, self.segments, self.seg_radius,
-                                                 self.scene.contact.tolerance)
+        hit, proj, seg, depth = self.project(np.asarray(sol.x))
         return sol, float(depth.max(initial=-np.inf))
+
+    def project(self, X):
+        c = self.scene.contact
+        return project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius, c.tolerance,
+                                self.mesh.edges if c.test == "edge" else None)
 
     def project_and_pin(self, sol, p, step_index) -> Solution:
         for _ in range(self.scene.contact.max_rounds):
             X = np.asarray(sol.x).copy()
-            hit, proj, seg, _ = project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius,
-                                                 self.scene.contact.tolerance)
+            hit, proj, seg, _ = self.project(X)
             if not hit.any():
                 return sol
             X[hit] = proj[hit]
             self.pinned = self.pinned | hit
             self.curve[hit] = self.seg_curve[seg[hit]]
-            self.events += [dict(step=step_index, pressure=float(p), vertex=int(v), curve=int(self.curve[v]))
-                            for v in np.nonzero(hit)[0]]
+            self.events += [dict(step=step_index, pressure=float(p), vertex=int(v), curve=int(self.curve[v]),
+                                 position=X[v].tolist()) for v in np.nonzero(hit)[0]]
             sol = self.solve(X, p)
             if not sol.converged:
                 raise DeflationError(f"re-solve after contact projection failed at {p:g} Pa: {sol.status.name}")

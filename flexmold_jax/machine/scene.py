@@ -15,9 +15,12 @@ Choices where the paper is ambiguous (each a config option):
   positive heights are normal. The membrane is first inflated (p > 0) until it
   clears every support, then deflated onto them, as the machine is run.
 * The contact test: a free vertex is in contact when its distance to a
-  centerline is below R (``contact.tolerance`` loosens this); it is projected to
-  distance R along its closest-point direction and pinned (no slip) from then
-  on (the paper's step-and-project, Sec. 5.3.2).
+  centerline is below R, or (``contact.test = "edge"``, the default) when one
+  of its edges passes inside a pipe and it is that edge's free endpoint nearer
+  the pipe; it is projected to distance R along its closest-point direction
+  and pinned (no slip) from then on (the paper's step-and-project, Sec. 5.3.2).
+  The edge test matches the machine, where the membrane cannot pass through a
+  board between two mesh vertices.
 * Load steps: the deflation step is halved whenever a step would push a vertex
   deeper than ``schedule.max_penetration`` into a pipe, so contact is detected
   where it starts rather than where a big step lands.
@@ -139,8 +142,19 @@ class Schedule:
 
 @dataclass(frozen=True)
 class ContactConfig:
-    """Step-and-project contact: ``tolerance`` m widens the contact test d < R + tolerance."""
+    """Step-and-project contact.
 
+    Attributes:
+        test: "edge" (default): a free vertex is in contact when it, or a point
+            of one of its edges, is closer than R to a centerline (the nearer free
+            endpoint of such an edge is projected); "vertex": vertices only (the
+            paper's literal test; on meshes coarser than the pipe the membrane
+            can then slip between vertices through the pipe).
+        tolerance: widens the test to d < R + tolerance, m.
+        max_rounds: projection and re-solve rounds per load step.
+    """
+
+    test: Literal["edge", "vertex"] = "edge"
     tolerance: float = 0.0
     max_rounds: int = 30
 
@@ -235,7 +249,7 @@ class MachineScene:
 
 
 def _check_no_crossings(curves):
-    """Reject supports whose x-z projections cross (touching ends are allowed)."""
+    """Reject supports whose x-z projections cross (touching at a board's end is allowed)."""
     for a in range(len(curves)):
         for b in range(a + 1, len(curves)):
             A, B = curves[a][:, [0, 2]], curves[b][:, [0, 2]]
@@ -245,9 +259,10 @@ def _check_no_crossings(curves):
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = ((q - p)[..., 0] * s[..., 1] - (q - p)[..., 1] * s[..., 0]) / den
                 u = ((q - p)[..., 0] * r[..., 1] - (q - p)[..., 1] * r[..., 0]) / den
-            eps = 1e-6
-            crossing = (np.abs(den) > 1e-14) & (t > eps) & (t < 1 - eps) & (u > eps) & (u < 1 - eps)
-            if crossing.any():
+            meet = (np.abs(den) > 1e-14) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+            points = (p + t[..., None] * r)[meet]
+            ends = np.stack([A[0], A[-1], B[0], B[-1]])
+            if points.size and np.any(np.linalg.norm(points[:, None] - ends[None], axis=2).min(1) > 1e-6):
                 raise ValueError(f"supports {a} and {b} cross each other (in the x-z plane)")
 
 

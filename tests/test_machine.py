@@ -1,0 +1,158 @@
+"""The machine scene: contact, symmetry, sub-problems, sensor mode, analytic references, bad scenes."""
+import numpy as np
+import pytest
+
+import flexmold_jax as fm
+from flexmold_jax.config import ConfigError
+from flexmold_jax.machine import (DeflationError, MachineScene, MembraneConfig, Schedule, Sensor, Support, deflate,
+                                  default_scene, height_at, interior_problem, load_scene, segment_distances,
+                                  solve_interior, square_supports)
+
+COARSE = MembraneConfig(edge=0.02)  # 34 x 45 nodes: fast, and mirror-symmetric in z (odd node count)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return default_scene(membrane=COARSE)
+
+
+@pytest.fixture(scope="module")
+def result(scene):
+    return deflate(scene)
+
+
+def test_deflation_respects_the_pipes_and_pins_for_good(scene, result):
+    assert result.solution.converged and result.pressure == scene.pressure
+    d, _, _ = segment_distances(result.x, scene.segments[0])
+    assert d.min() >= scene.contact_radius() - 1e-6
+    assert result.contact.sum() > 20 and len(result.events) == result.contact.sum()
+    for ev in result.events:  # no slip: a vertex stays where it was projected
+        assert np.array_equal(result.x[ev["vertex"]], ev["position"])
+        d_ev = segment_distances(np.asarray([ev["position"]]), scene.segments[0])[0][0]
+        assert abs(d_ev - scene.contact_radius()) < 1e-6  # projected onto the pipe surface
+    assert np.array_equal(result.x[scene.mesh.boundary_vertex], scene.mesh.V_rest[scene.mesh.boundary_vertex])
+    pressures = [s["pressure"] for s in result.steps]
+    assert np.all(np.diff(pressures) < 0) and pressures[-1] == scene.pressure
+
+
+def test_final_state_is_the_core_pinned_equilibrium(scene, result):
+    sol = fm.solve_equilibrium(scene.mesh, scene.material_model, result.x, result.pinned, scene.pressure,
+                               scene.gravity)
+    assert sol.converged and np.abs(sol.x - result.x).max() < 1e-9
+
+
+def test_mirror_symmetric_scene_gives_mirror_symmetric_membrane(scene, result):
+    V = scene.mesh.V_rest
+    key = {tuple(np.round(v, 9)): i for i, v in enumerate(V)}
+    mirror = np.array([key[tuple(np.round(v * [1, 1, -1], 9))] for v in V])
+    faces = {tuple(sorted(f)) for f in scene.mesh.F.tolist()}
+    assert all(tuple(sorted(mirror[f])) in faces for f in scene.mesh.F.tolist()), "mesh must be z-symmetric"
+    x = result.x
+    assert np.abs(x[mirror] * [1, 1, -1] - x).max() <= 1e-9
+    assert np.array_equal(result.pinned[mirror], result.pinned)
+
+
+def test_flat_ring_gives_the_plain_pinned_static_solve():
+    ring = square_supports(height=0.03, sag_radius=1e9)  # flat boards
+    sc = default_scene(membrane=COARSE, supports=ring)
+    r = deflate(sc, p=-600.0)
+    sol = fm.solve_equilibrium(sc.mesh, sc.material_model, r.x, r.pinned, -600.0, sc.gravity)
+    assert np.abs(sol.x - r.x).max() < 1e-9
+    ys = np.array([ev["position"][1] for ev in r.events])
+    assert np.all(ys > 0.03)  # the membrane lies on top of the flat boards
+
+
+def test_interior_subproblem_reproduces_the_full_solve(scene, result):
+    mat = scene.material_model
+    prob = interior_problem(scene.mesh, result.pinned)
+    assert prob.free.sum() > 10 and prob.dof_reduction > 3
+    same = solve_interior(prob, mat, scene.mesh.V_rest * 0 + result.x, scene.pressure, scene.gravity)
+    assert same.converged and np.abs(same.x - result.x).max() < 1e-9
+    # after a pressure change the outside would move a little: compare with a full re-solve
+    p2 = scene.pressure - 50.0
+    full = fm.solve_equilibrium(scene.mesh, mat, result.x, result.pinned, p2, scene.gravity)
+    inner = solve_interior(prob, mat, result.x, p2, scene.gravity)
+    diff = np.abs(full.x[prob.free] - inner.x[prob.free]).max()
+    print(f"interior vs full after a 50 Pa change: {diff:.2e} m, DOF reduction {prob.dof_reduction:.1f}x")
+    assert diff < 1e-6
+
+
+def test_interior_requires_a_closed_ring(scene):
+    with pytest.raises(ValueError, match="not closed"):
+        interior_problem(scene.mesh, scene.mesh.boundary_vertex)
+
+
+def test_sensor_mode_reaches_the_height_and_reports_the_pressure(scene, result):
+    x0 = result.x
+    h_final = float(height_at(x0, scene.mesh.F, [[0.0, 0.0]])[0])
+    target = h_final + 0.002  # a little less deflated than at -1000 Pa
+    r = deflate(scene, sensor=Sensor(0.0, 0.0, target))
+    assert abs(r.sensor_height - target) <= 1e-6
+    assert scene.pressure < r.pressure < 0
+    check = deflate(scene, p=r.pressure)
+    assert abs(float(height_at(check.x, scene.mesh.F, [[0.0, 0.0]])[0]) - target) < 2e-5
+
+
+def test_simply_supported_plate_matches_kirchhoff_small_deflection():
+    # No supports, boundary pinned, tiny pressure: w << h, the linear plate regime.
+    # Midedge-average bending with II = 0 on boundary edges is a simply supported
+    # plate; Timoshenko & Woinowsky-Krieger Table 8: w_max = 0.00406 q a^4 / D (square).
+    # On the regular mesh the discrete value converges to it (n = 21, 41, 61:
+    # 0.957, 0.978, 0.985 of it); n = 41 is within 2.3 %, we allow 4 %.
+    mat = fm.Material(E=1.2e6, nu=0.3, h=3e-3, rho=0.0)
+    D = mat.E * mat.h**3 / (12 * (1 - mat.nu**2))
+    mesh = fm.rectangle(0.2, 0.2, 41, 41, pattern="regular")
+    w = []
+    for p in (0.01, 0.02):
+        sol = fm.solve_equilibrium(mesh, mat, mesh.V_rest, mesh.boundary_vertex, p=p, g=0.0, tol=3e-13)
+        assert sol.converged
+        w.append(sol.x[:, 1].max())
+    ref = 0.00406 * 0.01 * 0.2**4 / D
+    assert abs(w[0] / ref - 1) < 0.04
+    assert abs(w[1] / w[0] - 2) < 1e-3  # linear regime
+
+
+def test_scene_toml_round_trip_and_strictness(tmp_path):
+    good = tmp_path / "scene.toml"
+    good.write_text('pressure = -800.0\n[membrane]\nedge = 0.02\n[square]\nhalf = 0.12\nheight = 0.04\n')
+    sc = load_scene(good)
+    assert sc.pressure == -800.0 and sc.membrane.edge == 0.02 and len(sc.supports) == 4
+    assert np.isclose(sc.supports[0].array[:, 0], 0.12).all()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('pressure = -800.0\nunknown_key = 1\n[square]\n')
+    with pytest.raises(ConfigError, match="unknown_key"):
+        load_scene(bad)
+    bad.write_text('pressure = "low"\n[square]\n')
+    with pytest.raises(ConfigError, match="pressure"):
+        load_scene(bad)
+    bad.write_text('[membrane]\nedge = -1.0\n[square]\n')
+    with pytest.raises(ConfigError, match="edge"):
+        load_scene(bad)
+
+
+def _line(p, q, n=5):
+    return tuple(map(tuple, np.linspace(p, q, n).tolist()))
+
+
+@pytest.mark.parametrize("supports, match", [
+    ((Support(_line([0.4, 0.0, 0.0], [0.1, 0.0, 0.0])),), "footprint"),
+    ((Support(_line([-0.1, 0.0, 0.0], [0.1, 0.0, 0.0])), Support(_line([0.0, 0.0, -0.1], [0.0, 0.0, 0.1]))), "cross"),
+    ((Support(_line([-0.1, 0.5, 0.0], [0.1, 0.5, 0.0])),), "max_support_height"),
+])
+def test_bad_scenes_are_rejected(supports, match):
+    with pytest.raises(ValueError, match=match):
+        MachineScene(supports=supports)
+
+
+def test_bad_support_values_are_rejected():
+    with pytest.raises(ValueError, match="NaN"):
+        Support(((0.0, float("nan"), 0.0), (0.1, 0.0, 0.0)))
+    with pytest.raises(ValueError, match="radius"):
+        Support(((0.0, 0.0, 0.0), (0.1, 0.0, 0.0)), radius=-0.005)
+
+
+def test_supports_the_inflation_cannot_clear_give_a_clear_error():
+    sc = default_scene(membrane=COARSE, supports=square_supports(height=0.12),
+                       schedule=Schedule(inflate_pressure=50.0, max_inflate_pressure=100.0))
+    with pytest.raises(DeflationError, match="does not clear"):
+        deflate(sc)
