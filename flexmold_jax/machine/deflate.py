@@ -121,6 +121,9 @@ class MachineRun:
         self.params = lambda p: shell_params(self.mesh, mat, p, scene.gravity, load=self.load)
         self.terms = terms_for(mat, 1.0, scene.gravity, scene.bending)
         self.opts = NewtonOptions(tol=scene.tol, ramp="none", max_iter=80, progress=False)
+        # intermediate states (before contact has settled) need not be resolved to
+        # round-off: contact is decided on positions accurate to ~1e-9 m anyway
+        self.loose = NewtonOptions(tol=max(scene.tol, 1e-6), ramp="none", max_iter=80, progress=False)
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []
@@ -129,9 +132,10 @@ class MachineRun:
             from tqdm.auto import tqdm
             self.bar = tqdm(desc="deflating", unit="step")
 
-    def solve(self, x, p, pinned=None) -> Solution:
+    def solve(self, x, p, pinned=None, loose=False) -> Solution:
         pinned = self.pinned if pinned is None else pinned
-        return newton_solve(self.mesh, self.params(p), self.terms, jnp.asarray(np.reshape(x, -1)), pinned, self.opts)
+        return newton_solve(self.mesh, self.params(p), self.terms, np.reshape(x, -1), pinned,
+                            self.loose if loose else self.opts)
 
     def distances(self, X):
         return segment_distances(X, self.segments)[0] - self.seg_radius.min()
@@ -154,7 +158,7 @@ class MachineRun:
 
     def step_to(self, x, p, step_index):
         """Solve at pressure p from x with contact; returns (solution, depth before projection) or None."""
-        sol = self.solve(x, p)
+        sol = self.solve(x, p, loose=True)
         if not sol.converged:
             return None, np.inf
         hit, proj, seg, depth = self.project(np.asarray(sol.x))
@@ -166,17 +170,24 @@ class MachineRun:
                                 self.mesh.edges if c.test == "edge" else None)
 
     def project_and_pin(self, sol, p, step_index) -> Solution:
+        """Project and pin penetrating vertices and re-solve until none penetrates (then polish)."""
+        polished = False
         for _ in range(self.scene.contact.max_rounds):
             X = np.asarray(sol.x).copy()
             hit, proj, seg, _ = self.project(X)
             if not hit.any():
-                return sol
+                if polished:
+                    return sol
+                sol, polished = self.solve(X, p), True  # resolve the settled state to full tolerance
+                if not sol.converged:
+                    raise DeflationError(f"final solve at {p:g} Pa failed: {sol.status.name}")
+                continue
             X[hit] = proj[hit]
             self.pinned = self.pinned | hit
             self.curve[hit] = self.seg_curve[seg[hit]]
             self.events += [dict(step=step_index, pressure=float(p), vertex=int(v), curve=int(self.curve[v]),
                                  position=X[v].tolist()) for v in np.nonzero(hit)[0]]
-            sol = self.solve(X, p)
+            sol, polished = self.solve(X, p, loose=True), False
             if not sol.converged:
                 raise DeflationError(f"re-solve after contact projection failed at {p:g} Pa: {sol.status.name}")
         raise DeflationError(f"contact did not settle after {self.scene.contact.max_rounds} projection rounds at {p:g} Pa")

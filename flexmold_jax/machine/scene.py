@@ -156,7 +156,7 @@ class ContactConfig:
 
     test: Literal["edge", "vertex"] = "edge"
     tolerance: float = 0.0
-    max_rounds: int = 30
+    max_rounds: int = 60
 
     def __post_init__(self):
         _require(self.tolerance >= 0 and self.max_rounds >= 1, "contact.tolerance >= 0 and max_rounds >= 1 required")
