@@ -206,3 +206,26 @@ def test_repeated_gradients_do_not_recompile(setup):
     finally:
         logging.getLogger("jax").removeHandler(handler)
     assert not [m for m in messages if "ompil" in m], messages[:5]
+
+
+def test_unstable_equilibrium_is_reported_and_differentiated_by_lu():
+    # A flat sheet whose pinned boundary is pushed inward by 2 %: the uniformly
+    # compressed flat state is an equilibrium (zero gradient by symmetry, p = g = 0)
+    # but an unstable one (it would buckle), so the exact Hessian is indefinite.
+    mesh = fm.rectangle(0.1, 0.1, 9, 9)
+    pinned = mesh.boundary_vertex
+    V0 = mesh.V_rest * np.array([0.98, 1.0, 0.98])
+    bend_off = dict(bending=False)
+    sol = fm.solve_equilibrium(mesh, MAT, V0, pinned, 0.0, 0.0, check_stability=True, **bend_off)
+    assert sol.converged and sol.iterations == 0 and sol.stable is False
+    assert "UNSTABLE" in sol.summary()
+    # the tangent solves H_ff dx_f = -H_fp dx_p with the indefinite H_ff (LU): check against dense numpy
+    dV = np.zeros_like(V0)
+    dV[pinned, 1] = np.linspace(-1.0, 1.0, pinned.sum()) * 1e-4
+    x_of = lambda V: fm.solve_equilibrium(mesh, MAT, V, pinned, 0.0, 0.0, **bend_off).x.reshape(-1)
+    _, jvp = jax.jvp(x_of, (jnp.asarray(V0),), (jnp.asarray(dV),))
+    H = fm.energy_hessian(mesh, MAT, V0, 0.0, 0.0, bending=False).toarray()
+    free, pin = ~np.repeat(pinned, 3), np.repeat(pinned, 3)
+    assert np.linalg.eigvalsh(H[np.ix_(free, free)]).min() < 0
+    dx_free = np.linalg.solve(H[np.ix_(free, free)], -H[np.ix_(free, pin)] @ dV.reshape(-1)[pin])
+    assert np.abs(np.asarray(jvp)[free] - dx_free).max() <= 1e-9 * np.abs(dx_free).max()

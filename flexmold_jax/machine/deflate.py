@@ -289,21 +289,27 @@ def _sensor_descent(run: MachineRun, sol, p_inf, sensor: Sensor):
     if h_of(s) > sensor.height:
         raise DeflationError(f"the sensor height {sensor.height} m is not reached down to {sensor.p_limit:g} Pa")
     lo, hi = p, prev["p"]  # height(lo) <= target < height(hi)
-    best = s
-    for _ in range(60):
+    h_lo, h_hi = h_of(s), h_of(prev["sol"])
+    best, side = s, 0
+    for _ in range(40):  # regula falsi (Illinois): the height is smooth in p between contact events
         if abs(h_of(best) - sensor.height) <= sensor.tol or hi - lo < 1e-6:
             break
-        mid = 0.5 * (lo + hi)
+        mid = hi - (h_hi - sensor.height) * (hi - lo) / (h_hi - h_lo)
+        mid = min(max(mid, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
         run.pinned, run.curve = prev["pinned"].copy(), prev["curve"].copy()
         del run.events[prev["n_events"]:]
         trial, _ = run.step_to(prev["sol"].x, mid, len(run.steps))
         if trial is None:
-            raise DeflationError(f"Newton failed at {mid:g} Pa during the sensor bisection")
+            raise DeflationError(f"Newton failed at {mid:g} Pa during the sensor search")
         trial = run.project_and_pin(trial, mid, len(run.steps))
-        best, p = trial, mid
-        if h_of(trial) > sensor.height:
-            hi = mid
+        best, p, h_mid = trial, mid, h_of(trial)
+        if h_mid > sensor.height:
+            hi, h_hi = mid, h_mid
             prev.update(sol=trial, p=mid, pinned=run.pinned.copy(), curve=run.curve.copy(), n_events=len(run.events))
+            h_lo = h_lo if side != 1 else sensor.height + 0.5 * (h_lo - sensor.height)
+            side = 1
         else:
-            lo = mid
+            lo, h_lo = mid, h_mid
+            h_hi = h_hi if side != -1 else sensor.height + 0.5 * (h_hi - sensor.height)
+            side = -1
     return best, p, h_of(best)

@@ -260,7 +260,7 @@ def _check_no_crossings(curves):
                 t = ((q - p)[..., 0] * s[..., 1] - (q - p)[..., 1] * s[..., 0]) / den
                 u = ((q - p)[..., 0] * r[..., 1] - (q - p)[..., 1] * r[..., 0]) / den
             meet = (np.abs(den) > 1e-14) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-            points = (p + t[..., None] * r)[meet]
+            points = (p + np.where(meet, t, 0.0)[..., None] * r)[meet]
             ends = np.stack([A[0], A[-1], B[0], B[-1]])
             if points.size and np.any(np.linalg.norm(points[:, None] - ends[None], axis=2).min(1) > 1e-6):
                 raise ValueError(f"supports {a} and {b} cross each other (in the x-z plane)")

@@ -84,11 +84,14 @@ class EquilibriumContext:
         return memo["stable"]
 
     def solve(self, b):
-        """H_ff^{-1} b with the exact Hessian: Cholesky if stable, else LU (traceable)."""
+        """H_ff^{-1} b with the exact Hessian: Cholesky if stable, else LU (traceable in b)."""
         Ai, Aj, Ax = self.free_hessian()
         if self.check_stability():
             return _cholmod(Ai, Aj, Ax, b)
-        return _klu(*full_from_upper(Ai, Aj, Ax), b)
+        memo = self.__dict__["_memo"]
+        if "full" not in memo:  # mirrored COO for KLU, built on the host once
+            memo["full"] = full_from_upper(Ai, Aj, Ax)
+        return _klu(*memo["full"], b)
 
     def matvec(self, v):
         Ai, Aj, Ax = self.free_hessian()

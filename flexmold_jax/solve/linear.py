@@ -40,10 +40,10 @@ _klu = jax.jit(sparsax.lu_solve)
 
 
 def full_from_upper(Ai, Aj, Ax):
-    """Upper-triangle COO -> full symmetric COO (off-diagonal entries mirrored)."""
+    """Upper-triangle COO -> full symmetric COO (off-diagonal entries mirrored), numpy."""
+    Ai, Aj, Ax = np.asarray(Ai), np.asarray(Aj), np.asarray(Ax)
     off = Ai != Aj
-    return (jnp.concatenate([Ai, Aj[off]]), jnp.concatenate([Aj, Ai[off]]),
-            jnp.concatenate([Ax, Ax[off]]))
+    return np.concatenate([Ai, Aj[off]]), np.concatenate([Aj, Ai[off]]), np.concatenate([Ax, Ax[off]])
 
 
 def symmetric_matvec(Ai, Aj, Ax, x):
