@@ -123,6 +123,10 @@ def _free_hessian(x, params, topo, scatter, sel, terms, project, nnz):
     return _take(_hessian_values(x, params, topo, scatter, terms, project, nnz), sel)
 
 
+class _IndefiniteStep(Exception):
+    """Raised inside a load step when the exact Hessian is indefinite and the caller prefers to bisect."""
+
+
 class _Problem:
     """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state).
 
@@ -141,6 +145,8 @@ class _Problem:
         self.free = self.sys.free
         self.opts = opts
         self.bar = None
+        self.skip_exact = False  # the last exact Hessian was indefinite: go straight to the projected one
+        self.bisect_on_indefinite = False  # set by the driver while load bisections are still allowed
         self.t = dict(energy_grad=0.0, hessian=0.0, linear_solve=0.0, line_search=0.0)
         self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0)
 
@@ -171,15 +177,19 @@ class _Problem:
     def newton_step(self, x, params, gf):
         """A descent direction d (free DOFs) for the current iterate."""
         descent = lambda d: bool(np.all(np.isfinite(d))) and float(d @ gf) < 0
-        project = self.opts.hessian == "projected"
+        project = self.opts.hessian == "projected" or self.skip_exact
         Ax = self.hessian(x, params, project)
         try:
             d = self._solve(Ax, -gf)
             if descent(d):
+                self.stats["projected"] += project and self.opts.hessian != "projected"
                 return d
         except NotPositiveDefinite:
             pass
-        if not project:  # exact Hessian indefinite: use the PSD-projected one
+        if not project:  # exact Hessian indefinite: bisect the load, or use the PSD-projected one
+            if self.bisect_on_indefinite:
+                raise _IndefiniteStep
+            self.skip_exact = True
             self.stats["projected"] += 1
             Ax = self.hessian(x, params, True)
         scale = float(np.mean(np.abs(Ax[self.sys.diag])))
@@ -245,6 +255,10 @@ def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.n
     while fractions:
         lam = fractions[0]
         stage = ShellParams(params.material, params.p * lam, params.g, params.V_rest, params.load)
+        # with ramp="auto", an indefinite exact Hessian first halves the load step (as
+        # a ramp keeps the path stable); only when bisections run out does Newton
+        # switch to the PSD-projected Hessian
+        prob.bisect_on_indefinite = opts.ramp == "auto" and bisections < opts.max_bisections // 2
         x_stage, stage_status, E_s, r_s, k = _newton(prob, x, stage, history)
         iters += k
         if stage_status is Status.CONVERGED:
@@ -276,7 +290,10 @@ def _newton(prob: _Problem, x, params, history):
         history.append(r)
         if r < opts.tol:
             return x, Status.CONVERGED, E, r, k
-        d = prob.newton_step(x, params, gf)
+        try:
+            d = prob.newton_step(x, params, gf)
+        except _IndefiniteStep:
+            return x, Status.INDEFINITE, E, r, k + 1
         x_new, alpha = prob.line_search(x, params, E, gf, d)
         if x_new is None:
             return x, Status.LINE_SEARCH_FAILED, E, r, k + 1
@@ -284,6 +301,8 @@ def _newton(prob: _Problem, x, params, history):
         if not (np.isfinite(E_new) and np.isfinite(r_new)):
             return x, Status.NONFINITE, E, r, k + 1
         x, E, gf, r = x_new, E_new, gf_new, r_new
+        if alpha == 1.0:
+            prob.skip_exact = False  # a full step: near a minimum, try the exact Hessian again
         prob.bar.update(1)
         prob.bar.set_postfix(p=f"{float(params.p):.4g} Pa", residual=f"{r:.2e} N", step=alpha)
         if alpha * float(np.max(np.abs(d))) < opts.step_tol and r >= opts.tol:

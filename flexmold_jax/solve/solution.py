@@ -18,6 +18,8 @@ class Status(enum.Enum):
                           "(ramp the load) or tol is below round-off for this mesh")
     NONFINITE = "non-finite energy or gradient: check inputs (degenerate or inverted elements?)"
     LINEAR_SOLVE_FAILED = "no linear solver produced a finite step (singular system?)"
+    INDEFINITE = ("the exact Hessian became indefinite during a load step (an unstable path): "
+                  "ramp the load (ramp='auto' bisects the step) or use hessian='projected'")
 
     @property
     def message(self) -> str:
