@@ -9,7 +9,9 @@ import pytest
 import flexmold_jax  # noqa: F401  (turns on x64)
 
 ROOT = Path(__file__).resolve().parents[1]
-jax.config.update("jax_compilation_cache_dir", str(ROOT / ".jax_cache"))
+# a persistent compilation cache outside the checkout, so fresh clones on the same machine reuse it
+CACHE = Path(os.environ.get("FLEXMOLD_JAX_CACHE", Path.home() / ".cache" / "flexmold_jax" / "jax"))
+jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 

@@ -149,3 +149,22 @@ def test_signed_volume_of_closed_sphere_is_enclosed_volume():
     vol = float(signed_volume(jnp.asarray(V) + 0.1, jnp.asarray(F)))  # origin-independent when closed
     assert abs(vol - ConvexHull(V).volume) <= 1e-12 * vol
     assert mesh.boundary_vertex.sum() == 0
+
+
+@pytest.mark.parametrize("kind", ["flat", "curved"])
+@pytest.mark.parametrize("bending, p", [(True, -900.0), (False, -900.0), (True, 0.0)])
+def test_closed_form_element_hessians_equal_autodiff(meshes, kind, bending, p, rng):
+    import jax.numpy as jnp
+
+    from flexmold_jax.energy import shell_params, terms_for, topology
+    from flexmold_jax.energy.element_hessian import element_hessians_fast
+    from flexmold_jax.energy.hessian import element_hessians
+
+    mesh = meshes[kind]
+    x = jnp.asarray(_bumped(mesh, rng).ravel())
+    params = shell_params(mesh, MAT, p, 9.81)
+    terms = terms_for(params.material, p, 9.81, bending)
+    for project in (False, True):
+        a = np.asarray(element_hessians(x, params, topology(mesh), terms, project=project))
+        b = np.asarray(element_hessians_fast(x, params, topology(mesh), terms, project=project))
+        assert np.linalg.norm(a - b) <= 1e-12 * np.linalg.norm(a)

@@ -9,7 +9,8 @@ import numpy as np
 
 from ..material import Material
 from ..mesh import Mesh
-from .hessian import assemble, element_hessians, hessian_pattern
+from .element_hessian import element_hessians_fast
+from .hessian import assemble, hessian_pattern
 from .shell import ShellParams, Topology, energy_parts_flat, terms_for, total_energy
 
 __all__ = ["energy_parts", "energy_gradient", "energy_hessian", "shell_params", "topology"]
@@ -75,7 +76,7 @@ def energy_gradient(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending
 
 @partial(jax.jit, static_argnames=("terms", "project", "nnz"))
 def _hess_vals(x, params, topo, scatter, terms, project, nnz):
-    return assemble(element_hessians(x, params, topo, terms, project=project), scatter, nnz)
+    return assemble(element_hessians_fast(x, params, topo, terms, project=project), scatter, nnz)
 
 
 def energy_hessian(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True,

@@ -19,7 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..energy.api import topology
-from ..energy.hessian import HessianPattern, assemble, element_hessians, hessian_pattern
+from ..energy.element_hessian import element_hessians_fast
+from ..energy.hessian import HessianPattern, assemble, hessian_pattern
 from ..energy.shell import ShellParams, Terms, total_energy
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, solve_general, solve_spd
@@ -112,7 +113,7 @@ _energy = jax.jit(total_energy, static_argnames="terms")
 @partial(jax.jit, static_argnames=("terms", "project", "nnz"))
 def _hessian_values(x, params, topo, scatter, terms, project, nnz):
     """(nnz,) values of the full Hessian pattern (fixed shapes: compiled once per mesh)."""
-    return assemble(element_hessians(x, params, topo, terms, project=project), scatter, nnz)
+    return assemble(element_hessians_fast(x, params, topo, terms, project=project), scatter, nnz)
 
 
 _take = jax.jit(lambda v, idx: v[idx])
