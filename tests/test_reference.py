@@ -11,8 +11,18 @@ from conftest import load_reference, reference_files
 from flexmold_jax import Material, Mesh, energy_gradient, energy_hessian, energy_parts, solve_equilibrium
 
 pytestmark = pytest.mark.reference
-FILES = reference_files() or [None]
-IDS = [f.stem if f is not None else "MISSING" for f in FILES]
+LARGE = 20000  # static cases with more vertices are marked slow (CI budget); `pytest -m reference` runs all
+
+
+def _param(f):
+    if f is None:
+        return pytest.param(None, id="MISSING")
+    with np.load(f) as d:
+        big = "pinned" in d and d["V_rest"].shape[0] > LARGE
+    return pytest.param(f, id=f.stem, marks=[pytest.mark.slow] if big else [])
+
+
+FILES = [_param(f) for f in reference_files()] or [_param(None)]
 
 
 def _case(path):
@@ -26,7 +36,7 @@ def _rel(a, b):
     return np.linalg.norm(np.asarray(a) - b) / max(np.linalg.norm(b), 1e-300)
 
 
-@pytest.mark.parametrize("path", FILES, ids=IDS)
+@pytest.mark.parametrize("path", FILES)
 def test_reference_case(path):
     d, mesh, mat, p, g = _case(path)
     if "hess_vals" in d:
