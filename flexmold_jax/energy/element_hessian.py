@@ -1,4 +1,4 @@
-"""Closed-form element Hessians of the shell energy: exact, and ~10x faster than autodiff.
+"""Closed-form element Hessians of the shell energy: exact, and several times faster than autodiff.
 
 :func:`face_hessian` returns what ``jax.hessian`` of
 :func:`~flexmold_jax.energy.shell.face_energy` returns (equal to rounding, ~1e-15
@@ -31,19 +31,20 @@ are multiplied by an exact 0 and use a safe stand-in normal.
 
 Evaluation on XLA:CPU
 ---------------------
-3-vectors are tuples of arrays, every quantity is an elementwise expression
-(no small-matrix ops), and each of the distinct Hessian entries is an explicit
-sum of products with structural zeros and unit weights folded away in Python
-(~3k flops per face, a tenth of nested autodiff). Batched, the faces lie on the
-contiguous trailing axes (tiles of ``tile`` faces) and the three edges of a face
-on a leading axis. Two things make XLA:CPU fast here:
-
-* shared intermediates are divided by a traced exact 1.0 (``h / h``): XLA does
-  not duplicate a divide into its consumers, so it computes them once instead
-  of re-deriving them inside every entry's loop (which multiplied the work and
-  the compile time);
-* ``lax.map`` over chunks of ``tile * chunk`` faces keeps the intermediates of a
-  chunk in cache while the ~100 entry loops read them.
+3-vectors are tuples of arrays and every quantity is an elementwise expression
+(no small-matrix ops); each distinct Hessian entry is an explicit sum of
+products with the structural zeros and unit weights folded away in Python.
+The three edges of a face share one set of expressions (a leading edge axis),
+the corner blocks of ``x0`` follow from translation invariance (the blocks of a
+column sum to zero; pressure corrected for), and only the 171 (45 without
+bending) distinct entries are computed, then scattered with one gather. Batched,
+the faces lie on the contiguous trailing axes, in tiles of ``tile`` faces;
+``lax.map`` walks over chunks of ``tile * chunk`` faces so that a chunk's
+intermediates stay in cache while the entry loops read them. Shared
+intermediates are divided by a traced exact 1.0 (``h / h``): XLA does not
+duplicate a division into its consumers, so they are computed once instead of
+being re-derived inside every entry's loop (which multiplied both the run time
+and the compile time).
 """
 from __future__ import annotations
 
@@ -169,7 +170,8 @@ def _w_cross(l, lp):
 _PAIRS = [(l, lp) for l in range(4) for lp in range(l, 4)]
 _OO = ((0, 1), (0, 2), (1, 2))  # off-diagonal o_i - o_j pairs
 # intermediates materialised once per chunk (see the module docstring)
-_MZSET = frozenset({"ng", "invL", "wh", "II", "bxq", "r", "g", "sig", "ht", "ZZ", "C"})
+_MZSET = frozenset({"ng", "invL", "wh", "II", "bxq", "z", "r", "g", "sig", "zt", "ht", "ZZ", "C"})
+_TRANSLATION = True  # derive the x0 rows of the corner blocks (see _entries)
 
 
 _ROT = np.array([[0, 1, 2, 3], [1, 2, 0, 4], [2, 0, 1, 5]])  # stencil slots of (x_i, x_j, x_k, o_i)
@@ -259,7 +261,7 @@ def _stage1(X, nb, rest: FaceRest, params: ShellParams, terms: Terms, mz, rot=No
 
 # ------------------------------------------------------------------ stage 2: the entries
 
-def _identity_fn(t):
+def _identity(t):
     return t
 
 
@@ -279,14 +281,17 @@ def _local(s, l, c, lp, d, i=slice(None)):
     return val + y if sign == 1 else val - y
 
 
-def _entries(s: dict, params: ShellParams, terms: Terms, mz=_identity_fn):
+def _entries(s: dict, params: ShellParams, terms: Terms, mz=_identity):
     """The distinct entries: a function (row, col) -> batch array, for the full (3k, 3k)."""
     e, fs1, fs2, X = s["e"], s["fs1"], s["fs2"], s["X"]
     cc = {}
+    derive = terms.bending and _TRANSLATION
     for R in range(9):
         V, c = divmod(R, 3)
         for Q in range(R, 9):
             W, d = divmod(Q, 3)
+            if derive and V == 0:
+                continue  # from translation invariance, below
             # stretching: sum_{b,b'} Q_VW[b][b'] e_b[c] e_b'[d] + S_VW delta_cd
             t = []
             for b in range(2):
@@ -319,6 +324,33 @@ def _entries(s: dict, params: ShellParams, terms: Terms, mz=_identity_fn):
     foo = jnp.stack([fb2[a][b] for a, b in _OO])
     oof = {(c, d): foo * (g[3][c][np.array(pa)] * g[3][d][np.array(pb)]) for c in range(3) for d in range(3)}
     co, oo, oof = mz((co, oo, oof))
+    if derive:
+        # rows of x0 from translation invariance of the elastic energy: the blocks of a
+        # column sum to zero over the six vertices (pressure, which is not invariant,
+        # is corrected for: sum_V P[V, W] = (p/6) [x_{W+1} - x_{W+2}]_x)
+        cc = mz(cc)
+
+        def H(R, Q):  # any entry (R, Q), R, Q not in the row / column of x0 unless derived
+            if R > Q:
+                R, Q = Q, R
+            if Q < 9:
+                return cc[(R, Q)]
+            V, c = divmod(R, 3)
+            i, d = divmod(Q - 9, 3)
+            return co[((V - i) % 3, c, d)][i]
+
+        for W in (1, 2, 0):
+            for d in range(3):
+                for c in range(3):
+                    if W == 0 and d < c:
+                        continue
+                    Q = 3 * W + d
+                    val = -_sum(H(3 * V + c, Q) for V in range(1, 6))
+                    if terms.pressure and c != d:
+                        sign, comp = _EPS[(c, d)]
+                        y = _sub(X[(W + 1) % 3], X[(W + 2) % 3])[comp]
+                        val = val + (sign / 6.0) * params.p * y
+                    cc[(c, Q)] = val
 
     def get(R, Q):
         if R > Q:
@@ -367,10 +399,6 @@ def _unique_rows(get, terms: Terms):
 
 
 # ------------------------------------------------------------------ public API
-
-def _identity(t):
-    return t
-
 
 def face_hessian(xs, has_nb, rest: FaceRest, params: ShellParams, terms: Terms):
     """Hessian (3k, 3k) of :func:`~flexmold_jax.energy.shell.face_energy` w.r.t. ``xs.reshape(-1)``.
