@@ -14,23 +14,27 @@ import types
 import typing
 from pathlib import Path
 
-__all__ = ["ConfigError", "from_dict", "load_toml"]
+__all__ = ["ConfigError", "from_dict", "load_toml", "read_toml"]
 
 
 class ConfigError(ValueError):
     """A configuration that cannot be used; the message names the offending key."""
 
 
-def load_toml(cls, path):
-    """Read a TOML file into dataclass ``cls`` (see :func:`from_dict`)."""
+def read_toml(path) -> dict:
+    """The table of a TOML file; a missing or malformed file is a :class:`ConfigError`."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: invalid TOML: {err}") from None
-    return from_dict(cls, data, where=path.name)
+
+
+def load_toml(cls, path):
+    """Read a TOML file into dataclass ``cls`` (see :func:`from_dict`)."""
+    return from_dict(cls, read_toml(path), where=Path(path).name)
 
 
 def from_dict(cls, data, where: str = "config"):

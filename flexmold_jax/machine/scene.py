@@ -295,18 +295,12 @@ def load_scene(path) -> MachineScene:
     and optional ``radius``; or leave ``supports`` out and give ``[square]`` with
     the keywords of :func:`square_supports`.
     """
-    import tomllib
     from pathlib import Path
 
-    from ..config import ConfigError, from_dict
+    from ..config import ConfigError, from_dict, read_toml
 
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"scene file not found: {path}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+    data = read_toml(path)
     square = data.pop("square", None)
     if square is not None:
         if "supports" in data:
