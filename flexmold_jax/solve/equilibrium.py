@@ -77,7 +77,7 @@ class EquilibriumContext:
         if "stable" not in memo:
             Ai, Aj, Ax = self.free_hessian()
             try:
-                solve_spd(Ai, Aj, Ax, jnp.ones(Ai.shape[0] and int(self.free_dofs.size)))
+                solve_spd(Ai, Aj, Ax, jnp.ones(int(self.free_dofs.size)))
                 memo["stable"] = True
             except NotPositiveDefinite:
                 memo["stable"] = False
