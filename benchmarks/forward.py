@@ -56,12 +56,12 @@ def bench_sheet(n_side: int) -> dict:
     x = _flat(mesh, sol.x)
     topo = topology(mesh)
     Ax = _free_hessian(x, params, topo, prob.scatter, prob.sel, terms, False, prob.pattern.nnz)
-    n_free = prob.sys.free.size
-    b = jnp.ones(n_free)
-    factor = lambda: sparsax.factor(prob.Ai, prob.Aj, Ax * (1 + 1e-12 * np.random.rand()), n_free)
+    n_free, n_sys = prob.free.size, prob.sys.free.size  # Newton factors the Dirichlet system (n_sys DOFs)
+    b = jnp.ones(n_sys)
+    factor = lambda: sparsax.factor(prob.Ai, prob.Aj, prob.hessian(x, params, False) * (1 + 1e-12 * np.random.rand()), n_sys)
     tok = factor()
     res = dict(
-        n_vertices=mesh.n_vertices, n_free_dof=int(n_free), hessian_nnz_free=int(prob.sys.sel.size),
+        n_vertices=mesh.n_vertices, n_free_dof=int(n_free), n_system_dof=int(n_sys), hessian_nnz_free=int(prob.sys.sel.size),
         energy_s=_median_time(lambda: _energy(x, params, topo, terms)),
         energy_and_gradient_s=_median_time(lambda: _value_and_grad(x, params, topo, terms)),
         hessian_assembly_s=_median_time(lambda: _free_hessian(x, params, topo, prob.scatter, prob.sel, terms,

@@ -15,6 +15,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from . import geometry, panels  # noqa: E402
+from .design import DesignOptions, MoldDesign, design_mold, initial_supports, weingarten_fit  # noqa: E402
 from .energy import energy_gradient, energy_hessian, energy_parts  # noqa: E402
 from .geometry import BSplineCurve, BSplineSurface, load_panel  # noqa: E402
 from .machine import MachineScene, Sensor, Target, deflate, load_scene, optimal_pressure  # noqa: E402
@@ -23,7 +24,7 @@ from .mesh import Mesh, MeshError, rectangle, rectangle_by_edge  # noqa: E402
 from .solve import EquilibriumError, Solution, Status, solve_equilibrium  # noqa: E402
 
 __version__ = "0.1.0"
-__all__ = ["geometry", "panels", "BSplineCurve", "BSplineSurface", "load_panel", "MachineScene", "Sensor",
+__all__ = ["geometry", "panels", "DesignOptions", "MoldDesign", "design_mold", "initial_supports", "weingarten_fit", "BSplineCurve", "BSplineSurface", "load_panel", "MachineScene", "Sensor",
            "Target", "deflate", "load_scene", "optimal_pressure", "Material", "Mesh", "MeshError", "rectangle", "rectangle_by_edge", "energy_parts",
            "energy_gradient", "energy_hessian", "solve_equilibrium", "Solution", "Status",
            "EquilibriumError"]

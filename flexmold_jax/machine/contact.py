@@ -23,8 +23,8 @@ def _closest_on_segments(X, A, B):
     t = jnp.clip(t, 0.0, 1.0)
     C = A[None] + t[..., None] * AB[None]  # (n, S, 3)
     d2 = jnp.sum((X[:, None, :] - C) ** 2, axis=2)
-    order = jnp.argsort(d2, axis=1)[:, :2]
-    s, s2 = order[:, 0], order[:, -1]
+    s = jnp.argmin(d2, axis=1)
+    s2 = jnp.argmin(jnp.where(jnp.arange(d2.shape[1])[None] == s[:, None], jnp.inf, d2), axis=1)
     c = jnp.take_along_axis(C, s[:, None, None], axis=1)[:, 0]
     c2 = jnp.take_along_axis(C, s2[:, None, None], axis=1)[:, 0]
     d2a = jnp.take_along_axis(d2, s[:, None], axis=1)[:, 0]
@@ -36,14 +36,32 @@ def _closest_on_segments(X, A, B):
     return jnp.sqrt(jnp.sum((X - c) ** 2, axis=1)), c, s
 
 
-def segment_distances(X, segments, chunk: int = 4096):
-    """Distances of points X (n, 3) to segments (S, 2, 3): (d (n,), closest (n, 3), segment id (n,))."""
+def segment_distances(X, segments, within: float | None = None):
+    """Distances of points X (n, 3) to segments (S, 2, 3): (d (n,), closest (n, 3), segment id (n,)).
+
+    With ``within`` (m), only points whose distance to the segments' bounding box
+    is below it are measured exactly; the others get d = inf (closest point and
+    segment id 0). Queries are padded to power-of-two sizes, so the jitted kernel
+    compiles for a handful of shapes only.
+    """
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
-    if X.shape[0] == 0:
-        return np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    n = X.shape[0]
+    d, c, s = np.full(n, np.inf), np.zeros((n, 3)), np.zeros(n, dtype=np.int64)
+    idx = np.arange(n)
+    if within is not None:
+        lo, hi = segments.reshape(-1, 3).min(0) - within, segments.reshape(-1, 3).max(0) + within
+        idx = np.nonzero(np.all((X >= lo) & (X <= hi), axis=1))[0]
+    if idx.size == 0:
+        return d, c, s
     A, B = jnp.asarray(segments[:, 0]), jnp.asarray(segments[:, 1])
-    out = [_closest_on_segments(jnp.asarray(X[i:i + chunk]), A, B) for i in range(0, X.shape[0], chunk)]
-    d, c, s = (np.concatenate([np.asarray(o[k]) for o in out]) for k in range(3))
+    chunk = 2048
+    for i in range(0, idx.size, chunk):
+        part = idx[i:i + chunk]
+        size = 1 << max(int(np.ceil(np.log2(part.size))), 6)
+        Xp = np.zeros((size, 3))
+        Xp[:part.size] = X[part]
+        out = _closest_on_segments(jnp.asarray(Xp), A, B)
+        d[part], c[part], s[part] = (np.asarray(o)[:part.size] for o in out)
     return d, c, s
 
 
@@ -67,7 +85,10 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
         a polyline a neighbouring segment can then be nearer by a few 1e-8 m
         (the polyline's angle squared times R), far below the 1e-6 m tolerance.
     """
-    d, c, s = segment_distances(X, segments)
+    reach = float(seg_radius.max()) + tolerance
+    if edges is not None:  # an edge endpoint can be a full edge length away from the pipe
+        reach += float(np.max(np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1), initial=0.0))
+    d, c, s = segment_distances(X, segments, within=reach)
     R = seg_radius[s]
     depth = R - d
     hit = free & (d < R + tolerance)
@@ -76,7 +97,7 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
         first, second = np.where(d[a] <= d[b], a, b), np.where(d[a] <= d[b], b, a)
         pick = np.where(free[first], first, second)  # the free endpoint nearer the pipe
         for t in (0.25, 0.5, 0.75):
-            de, _, se = segment_distances((1 - t) * X[a] + t * X[b], segments)
+            de, _, se = segment_distances((1 - t) * X[a] + t * X[b], segments, within=reach)
             inside = (de < seg_radius[se] + tolerance) & free[pick]
             hit[pick[inside]] = True
             np.maximum.at(depth, pick[inside], (seg_radius[se] - de)[inside])

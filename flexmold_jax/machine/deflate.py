@@ -23,7 +23,7 @@ from ..solve.solution import Solution
 from .contact import project_to_pipes, segment_distances
 from .scene import MachineScene
 
-__all__ = ["Sensor", "DeflationResult", "DeflationError", "deflate", "height_at", "MachineRun"]
+__all__ = ["Sensor", "DeflationResult", "DeflationError", "deflate", "height_at", "panel_load", "MachineRun"]
 
 
 class DeflationError(RuntimeError):
@@ -103,6 +103,18 @@ def height_at(X, F, xz) -> np.ndarray:
     return out
 
 
+def panel_load(scene: MachineScene):
+    """(n,) downward vertex loads of the cast panel's weight, N (lumped rest areas), or None."""
+    if scene.panel_weight <= 0:
+        return None
+    mesh = scene.mesh
+    area = np.zeros(mesh.n_vertices)
+    x = mesh.V_rest[mesh.F]
+    A = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    np.add.at(area, mesh.F.ravel(), np.repeat(A / 3, 3))
+    return scene.panel_weight * area * scene.panel_mask()
+
+
 class MachineRun:
     """Host-side state of one machine run: mesh, parameters, pinned set, contact bookkeeping."""
 
@@ -111,19 +123,13 @@ class MachineRun:
         self.mesh = scene.mesh
         self.segments, self.seg_curve, self.seg_radius = scene.segments
         mat = scene.material_model
-        self.load = None
-        if scene.panel_weight > 0:
-            area = np.zeros(self.mesh.n_vertices)
-            x = self.mesh.V_rest[self.mesh.F]
-            A = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-            np.add.at(area, self.mesh.F.ravel(), np.repeat(A / 3, 3))
-            self.load = scene.panel_weight * area * scene.panel_mask()
+        self.load = panel_load(scene)
         self.params = lambda p: shell_params(self.mesh, mat, p, scene.gravity, load=self.load)
         self.terms = terms_for(mat, 1.0, scene.gravity, scene.bending)
         self.opts = NewtonOptions(tol=scene.tol, ramp="none", max_iter=80, progress=False)
         # intermediate states (before contact has settled) need not be resolved to
         # round-off: contact is decided on positions accurate to ~1e-9 m anyway
-        self.loose = NewtonOptions(tol=max(scene.tol, 1e-6), ramp="none", max_iter=80, progress=False)
+        self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80, progress=False)
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []
@@ -138,7 +144,7 @@ class MachineRun:
                             self.loose if loose else self.opts)
 
     def distances(self, X):
-        return segment_distances(X, self.segments)[0] - self.seg_radius.min()
+        return segment_distances(X, self.segments, within=self.seg_radius.max() + 0.05)[0] - self.seg_radius.min()
 
     def inflate(self) -> tuple[Solution, float]:
         sched = self.scene.schedule
@@ -169,9 +175,13 @@ class MachineRun:
         return project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius, c.tolerance,
                                 self.mesh.edges if c.test == "edge" else None)
 
-    def project_and_pin(self, sol, p, step_index) -> Solution:
-        """Project and pin penetrating vertices and re-solve until none penetrates (then polish)."""
-        polished = False
+    def project_and_pin(self, sol, p, step_index, polish: bool = True) -> Solution:
+        """Project and pin penetrating vertices and re-solve until none penetrates.
+
+        ``polish``: resolve the settled state to the scene's full tolerance (the
+        final state); intermediate load steps keep the loose tolerance.
+        """
+        polished = not polish
         for _ in range(self.scene.contact.max_rounds):
             X = np.asarray(sol.x).copy()
             hit, proj, seg, _ = self.project(X)
@@ -187,7 +197,7 @@ class MachineRun:
             self.curve[hit] = self.seg_curve[seg[hit]]
             self.events += [dict(step=step_index, pressure=float(p), vertex=int(v), curve=int(self.curve[v]),
                                  position=X[v].tolist()) for v in np.nonzero(hit)[0]]
-            sol, polished = self.solve(X, p, loose=True), False
+            sol, polished = self.solve(X, p, loose=True), not polish
             if not sol.converged:
                 raise DeflationError(f"re-solve after contact projection failed at {p:g} Pa: {sol.status.name}")
         raise DeflationError(f"contact did not settle after {self.scene.contact.max_rounds} projection rounds at {p:g} Pa")
@@ -210,7 +220,7 @@ class MachineRun:
             if trial is None:
                 raise DeflationError(f"Newton failed at {p_next:g} Pa even with the minimum step {sched.min_step:g} Pa")
             n_before = len(self.events)
-            sol = self.project_and_pin(trial, p_next, len(self.steps))
+            sol = self.project_and_pin(trial, p_next, len(self.steps), polish=p_next <= p_to + 1e-9)
             self.steps.append(dict(pressure=float(p_next), iterations=int(trial.iterations),
                                    new_contacts=len(self.events) - n_before, max_penetration_m=max(depth, 0.0)))
             if self.bar is not None:

@@ -16,10 +16,10 @@ import numpy as np
 
 from ..design.objective import closest_points, point_to_plane
 from ..solve.equilibrium import solve_equilibrium
-from .deflate import DeflationResult, deflate
+from .deflate import DeflationResult, deflate, panel_load
 from .scene import MachineScene
 
-__all__ = ["Target", "OptimalPressure", "optimal_pressure", "objective_at"]
+__all__ = ["Target", "OptimalPressure", "optimal_pressure", "objective_at", "secant_minimize"]
 
 
 @dataclass(frozen=True)
@@ -82,6 +82,32 @@ class OptimalPressure:
     contact_changed: bool
 
 
+def secant_minimize(value_grad, p: float, bounds, tol: float, max_iter: int):
+    """Minimise a smooth scalar D(p) on ``bounds`` by a safeguarded secant method on dD/dp.
+
+    ``value_grad(p) -> (D, dD/dp)``. Returns (p, history of (p, D, dD/dp)).
+    Where the secant curvature is not positive the step doubles downhill.
+    """
+    lo, hi = bounds
+    history = []
+    D0, g0 = value_grad(p)
+    history.append((p, D0, g0))
+    step = -np.sign(g0) * min(100.0, 0.1 * abs(p) + 10.0)
+    p_prev, g_prev = p, g0
+    p = float(np.clip(p + step, lo, hi))
+    for _ in range(max_iter):
+        Dk, gk = value_grad(p)
+        history.append((p, Dk, gk))
+        curv = (gk - g_prev) / (p - p_prev) if p != p_prev else 0.0
+        new = p - gk / curv if curv > 0 else p - np.sign(gk) * 2 * abs(p - p_prev)
+        new = float(np.clip(new, lo, hi))
+        p_prev, g_prev = p, gk
+        if abs(new - p) < tol:
+            return new, history
+        p = new
+    return p, history
+
+
 def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: float | None = None,
                      bounds=(-5000.0, -50.0), tol: float = 0.05, max_iter: int = 25,
                      progress: bool = False) -> OptimalPressure:
@@ -104,13 +130,14 @@ def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: floa
     mesh, mat = scene.mesh, scene.material_model
     posed, w = target.posed, target.weights
     state = {"x": start.x}
+    load = panel_load(scene)
 
     def value_grad(pp):
         corr = closest_points(state["x"], mesh.F, posed)
 
         def D(q):
             sol = solve_equilibrium(mesh, mat, state["x"], start.pinned, q, scene.gravity, bending=scene.bending,
-                                    tol=scene.tol, ramp="none", throw=True)
+                                    load=load, tol=scene.tol, ramp="none", throw=True)
             state["sol"] = sol
             return point_to_plane(sol.x, mesh.F, corr, posed, weights=w)
 
@@ -118,23 +145,7 @@ def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: floa
         state["x"] = np.asarray(jax.lax.stop_gradient(state["sol"].x))
         return float(val), float(grad)
 
-    history = []
-    D0, g0 = value_grad(p)
-    history.append((p, D0, g0))
-    step = -np.sign(g0) * min(100.0, 0.1 * abs(p) + 10.0)
-    p_prev, g_prev = p, g0
-    p = float(np.clip(p + step, lo, hi))
-    for _ in range(max_iter):
-        Dk, gk = value_grad(p)
-        history.append((p, Dk, gk))
-        curv = (gk - g_prev) / (p - p_prev) if p != p_prev else 0.0
-        new = p - gk / curv if curv > 0 else p - np.sign(gk) * 2 * abs(p - p_prev)
-        new = float(np.clip(new, lo, hi))
-        p_prev, g_prev = p, gk
-        if abs(new - p) < tol:
-            p = new
-            break
-        p = new
+    p, history = secant_minimize(value_grad, p, bounds, tol, max_iter)
     final = deflate(scene, p=p, progress=progress)
     changed = not np.array_equal(final.pinned, start.pinned)
     return OptimalPressure(p, objective_at(mesh, final.x, target), tuple(history), final, changed)

@@ -152,14 +152,20 @@ class ContactConfig:
             can then slip between vertices through the pipe).
         tolerance: widens the test to d < R + tolerance, m.
         max_rounds: projection and re-solve rounds per load step.
+        loose_tol: Newton tolerance of the intermediate states (before contact has
+            settled and before the final pressure), N; a residual f moves the
+            membrane by about f / (E h) ~ 3e-8 m at 1e-4 N, far below what
+            changes a contact decision.
     """
 
     test: Literal["edge", "vertex"] = "edge"
     tolerance: float = 0.0
     max_rounds: int = 60
+    loose_tol: float = 1e-4
 
     def __post_init__(self):
-        _require(self.tolerance >= 0 and self.max_rounds >= 1, "contact.tolerance >= 0 and max_rounds >= 1 required")
+        _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,
+                 "contact.tolerance >= 0, max_rounds >= 1 and loose_tol > 0 required")
 
 
 @dataclass(frozen=True)

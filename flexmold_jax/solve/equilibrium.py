@@ -121,7 +121,7 @@ def _concrete(tree):
 
 
 def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9.81, *,
-                      bending: bool = True, V_rest=None, check_stability: bool = False,
+                      bending: bool = True, V_rest=None, load=None, check_stability: bool = False,
                       **options) -> Solution:
     """Static equilibrium of the shell with pinned vertices (Dirichlet, no slip), differentiable.
 
@@ -136,6 +136,7 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
         g: gravity, m/s^2 (acting along -y).
         bending: include bending (False: membrane-only ablation).
         V_rest: (n, 3) rest positions, m (default ``mesh.V_rest``; may be differentiated).
+        load: optional (n,) extra downward vertex loads, N (e.g. a cast panel's weight).
         check_stability: factor the exact Hessian at the solution and report
             ``Solution.stable`` (always done when derivatives are taken).
         **options: :class:`~flexmold_jax.solve.NewtonOptions` fields (tol, max_iter,
@@ -153,7 +154,7 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
     pinned = _pinned_mask(pinned, n)
     V_rest = mesh.V_rest if V_rest is None else V_rest
     x0 = _flat(mesh, V_init)
-    params = shell_params(mesh, material, p, g, V_rest)
+    params = shell_params(mesh, material, p, g, V_rest, load)
     terms = terms_for(params.material, p, g, bending)
     traced = any(_is_tracer(v) for v in jax.tree_util.tree_leaves((x0, params)))
     pin = np.nonzero(np.repeat(pinned, 3))[0]

@@ -124,6 +124,21 @@ def _free_hessian(x, params, topo, scatter, sel, terms, project, nnz):
     return _take(_hessian_values(x, params, topo, scatter, terms, project, nnz), sel)
 
 
+def _system(mesh: Mesh, pattern: HessianPattern, bending: bool):
+    """The upper-triangle system over every DOF that appears in the pattern, memoised on the mesh.
+
+    Returns (FreeSystem, scatter, sel, Ai, Aj) with the index arrays on the device.
+    """
+    memo = mesh.__dict__.setdefault("_memo", {})
+    key = ("newton_system", bool(bending))
+    if key not in memo:
+        has_diag = np.zeros(pattern.n_dof, bool)
+        has_diag[pattern.rows[pattern.rows == pattern.cols]] = True
+        sys = free_system(pattern, ~has_diag)
+        memo[key] = (sys, jnp.asarray(pattern.scatter), jnp.asarray(sys.sel), jnp.asarray(sys.Ai), jnp.asarray(sys.Aj))
+    return memo[key]
+
+
 class _IndefiniteStep(Exception):
     """Raised inside a load step when the exact Hessian is indefinite and the caller prefers to bisect."""
 
@@ -139,11 +154,16 @@ class _Problem:
         self.topo = topology(mesh)
         self.terms = terms
         self.pattern = hessian_pattern(mesh, terms.bending)
-        self.sys = free_system(self.pattern, pinned_dofs)
-        self.scatter = jnp.asarray(self.pattern.scatter)
-        self.sel = jnp.asarray(self.sys.sel)
-        self.Ai, self.Aj = jnp.asarray(self.sys.Ai), jnp.asarray(self.sys.Aj)
-        self.free = self.sys.free
+        self.sys, self.scatter, self.sel, self.Ai, self.Aj = _system(mesh, self.pattern, terms.bending)
+        # Dirichlet rows: pinned DOFs keep their rows in the (fixed) pattern with
+        # the off-diagonal entries zeroed and a unit-scale diagonal, so a contact
+        # event changes values only: no new symbolic analysis, no recompilation
+        free_sys = ~np.asarray(pinned_dofs)[self.sys.free]
+        self.free_pos = np.nonzero(free_sys)[0]
+        self.free = self.sys.free[self.free_pos]  # free DOFs (a DOF in no element has no force)
+        self.keep = free_sys[self.sys.Ai] & free_sys[self.sys.Aj]
+        self.free_diag = self.sys.diag[self.free_pos]
+        self.unit = self.sys.diag[~free_sys]
         self.opts = opts
         self.bar = None
         self.skip_exact = False  # the last exact Hessian was indefinite: go straight to the projected one
@@ -161,17 +181,24 @@ class _Problem:
         return float(E), gf, r
 
     def hessian(self, x, params, project):
+        """Values (nnz_sys,) of the system matrix: free block exact, pinned rows identity-scaled."""
         t0 = time.perf_counter()
         Ax = _free_hessian(x, params, self.topo, self.scatter, self.sel, self.terms, project, self.pattern.nnz)
-        Ax = np.asarray(Ax)
+        Ax = np.where(self.keep, np.asarray(Ax), 0.0)
+        Ax[self.unit] = float(np.mean(np.abs(Ax[self.free_diag]))) if self.free_diag.size else 1.0
         self.t["hessian"] += time.perf_counter() - t0
         return Ax
+
+    def _embed(self, b):
+        out = np.zeros(self.sys.free.size)
+        out[self.free_pos] = b
+        return out
 
     def _solve(self, Ax, b):
         t0 = time.perf_counter()
         try:
             self.stats["factorizations"] += 1
-            return np.asarray(solve_spd(self.Ai, self.Aj, Ax, b, self.opts.linear_solver))
+            return np.asarray(solve_spd(self.Ai, self.Aj, Ax, self._embed(b), self.opts.linear_solver))[self.free_pos]
         finally:
             self.t["linear_solve"] += time.perf_counter() - t0
 
@@ -193,7 +220,7 @@ class _Problem:
             self.skip_exact = True
             self.stats["projected"] += 1
             Ax = self.hessian(x, params, True)
-        scale = float(np.mean(np.abs(Ax[self.sys.diag])))
+        scale = float(np.mean(np.abs(Ax[self.free_diag]))) if self.free_diag.size else 1.0
         for tau in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
             A = Ax.copy()
             A[self.sys.diag] += tau * scale
@@ -205,7 +232,7 @@ class _Problem:
             if descent(d):
                 return d
         self.stats["lu_fallbacks"] += 1
-        d = np.asarray(solve_general(self.Ai, self.Aj, Ax, -gf, "klu"))
+        d = np.asarray(solve_general(self.Ai, self.Aj, Ax, self._embed(-gf), "klu"))[self.free_pos]
         return d if descent(d) else -gf
 
     def line_search(self, x, params, E, gf, d):

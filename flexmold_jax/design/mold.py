@@ -1,0 +1,697 @@
+"""Inverse design of the mold: the local-global loop (paper Sec. 5.4) and its verification.
+
+:func:`design_mold` turns a target panel into support centerlines, an optimal
+pressure p* and a panel pose:
+
+1. Weingarten initialisation (Sec. 4.2): fit, four section-plane supports, h0,
+   bounding-box rotation and initial pose (:func:`initial_design`).
+2. Forward simulation: inflate, deflate onto the supports (step-and-project
+   contact), find p* (Eq. 11) on the interior sub-problem, and deflate again
+   from scratch to p* so that the contact set is the one the machine makes.
+3. Local-global loop, until D stops decreasing (relative ``rel_tol``) or
+   ``max_steps``:
+
+   * local: point-to-plane ICP of the pose, 3 DOF (tilts about x and z, lift
+     along y; Eq. 13);
+   * global: dD/dx_d for the design (contact) vertices by one adjoint solve of
+     the interior sub-problem (Eq. 14-15, implicit differentiation), smoothed by
+     ``(I + lambda_s L)^-1`` over the design-vertex graph (Eq. 16), a step
+     ``eta`` with backtracking on D;
+   * relax: re-solve the interior at p* with the pose held.
+
+4. Finalise: each centerline is re-fitted as the original centerline plus a
+   smooth displacement implied by its design vertices (:mod:`.curves`), the
+   machine is re-run from scratch with the new pipes (flat membrane, inflate,
+   deflate to p*) and the result is evaluated again. The verification is
+   reported beside the optimised result, always.
+
+Choices where the paper is silent or ambiguous (each an option):
+
+* ``h0``: Eq. 7 uses rho = lambda/mu. On the four test panels the fitted
+  lambda/mu is below half the membrane span, where Eq. 7 has no real value and
+  the curves would sit d/2 = 0.33 m above the clamp, out of the machine's
+  reach. The default keeps Eq. 7 but clips h0 to ``max_h0`` (0.05 m), and the
+  clipping is reported; a number fixes h0.
+* ``lambda_s`` (Eq. 16): the paper sets it to "the mean edge length" with an
+  unstated Laplacian. Here L is the metric graph Laplacian of the design
+  vertices (edge weights 1/|e|^2, units 1/m^2) and ``lambda_s = ell^2`` with the
+  smoothing length ``ell = smoothing * mean edge`` (default 3): a design
+  wave of length w is damped by 1 / (1 + ell^2 (2 pi / w)^2). With the
+  combinatorial Laplacian this is lambda = smoothing^2 = 9 graph units, the
+  paper's "mean edge length" read in millimetres on its ~10 mm meshes.
+* The interior sub-problem holds the vertices outside the contact ring fixed;
+  the verification re-simulation measures what that costs.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+
+from ..machine.deflate import DeflationResult, deflate, panel_load
+from ..machine.interior import interior_problem, solve_interior
+from ..machine.pressure import Target, secant_minimize
+from ..machine.scene import MachineScene, Support
+from ..solve.equilibrium import solve_equilibrium
+from ..solve.sensitivity import sensitivity_matrix
+from .curves import arc_parameter, extract_curve
+from .icp import icp_pose
+from .metrics import table1_metrics
+from .objective import closest_points, point_to_plane
+from .smoothing import design_graph, mean_edge_length, ring_laplacian, smoothing_operator
+from .supports import InitialSupports, initial_supports
+from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
+
+__all__ = ["DesignOptions", "MoldDesign", "design_mold", "initial_design", "optimize_supports"]
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """Options of :func:`design_mold` (validated on construction).
+
+    Attributes:
+        max_steps: local-global iterations per round at most.
+        rounds: design rounds; each ends with the verification re-simulation, and
+            the next round starts from that re-simulated machine state.
+        optimizer: "gauss-newton" (default): Levenberg-Marquardt on the point-to-plane
+            residuals, Jacobian from the sensitivity matrix (Eq. 15), damped in
+            the smoothing metric I + lambda_s L; "gradient": the paper's smoothed
+            gradient descent (Eq. 16) with backtracking.
+        parametrization: "curve" (default): the design DOFs are displacements of
+            the centerline nodes, and each design vertex moves with its pipe's
+            cross-section (what moving a board does to membrane stuck on it);
+            "vertex": the paper's free per-vertex update of Eq. 16, curves fitted
+            afterwards (:func:`~flexmold_jax.design.curves.extract_curve`).
+        curve_directions: in curve mode, "plane" (default): both directions normal
+            to the centerline; "normal": only the mean pipe normal of each node's
+            contact band (toward the membrane), one DOF per node. On the reachable
+            test target, "normal" verified worse (0.54 vs 0.31 mm at fixed pose).
+        rel_tol: stop when a step lowers D by less than this share.
+        step_length: the first global step moves the design vertices by at most this, m.
+        max_halvings: backtracking halvings of a step before the loop stops.
+        smoothing: smoothing length ell in mean edge lengths (lambda_s = ell^2, metric L); 0: none.
+        h0: "eq7" (Eq. 7 clipped to ``max_h0``) or a height in m for the curves' centroid.
+        max_h0: highest centroid height Eq. 7 may give, m.
+        icp: run the local (pose) step; icp_dofs: "paper" (3 DOF) or "full" (6 DOF).
+        target_samples: target points per side of the panel's parameter grid.
+        optimize_pressure: find p* (Eq. 11); False keeps ``scene.pressure``.
+        p_bounds: admissible p*, Pa.
+        p_tol: stop the p* search when the pressure update is below this, Pa.
+        interior: use the interior sub-problem (False: the full membrane).
+        curve_smoothing: second-difference weight of the curve extraction.
+        verify: re-simulate from scratch with the extracted curves.
+        plane_offset: section planes outside the panel boundary, m.
+        curve_samples: points per initial support polyline.
+        weingarten: options of the Weingarten fit.
+        progress: tqdm bars.
+    """
+
+    max_steps: int = 40
+    rounds: int = 2
+    optimizer: str = "gauss-newton"
+    parametrization: str = "curve"
+    curve_directions: str = "plane"
+    rel_tol: float = 1e-3
+    step_length: float = 1e-3
+    max_halvings: int = 6
+    smoothing: float = 3.0
+    h0: object = "eq7"
+    max_h0: float = 0.05
+    icp: bool = True
+    icp_dofs: str = "paper"
+    target_samples: int = 41
+    optimize_pressure: bool = True
+    p_bounds: tuple = (-3000.0, -200.0)
+    p_tol: float = 0.5
+    interior: bool = True
+    curve_smoothing: float = 1e-2
+    verify: bool = True
+    plane_offset: float = 0.02
+    curve_samples: int = 33
+    weingarten: WeingartenOptions = field(default_factory=WeingartenOptions)
+    progress: bool = False
+
+    def __post_init__(self):
+        def need(ok, msg):
+            if not ok:
+                raise ValueError(msg)
+        need(int(self.max_steps) >= 0 and int(self.max_halvings) >= 0, "max_steps and max_halvings must be >= 0")
+        need(int(self.rounds) >= 1, f"rounds must be >= 1, found {self.rounds}")
+        need(self.optimizer in ("gauss-newton", "gradient"),
+             f"optimizer must be 'gauss-newton' or 'gradient', found {self.optimizer!r}")
+        need(self.curve_directions in ("normal", "plane"),
+             f"curve_directions must be 'normal' or 'plane', found {self.curve_directions!r}")
+        need(self.parametrization in ("curve", "vertex"),
+             f"parametrization must be 'curve' or 'vertex', found {self.parametrization!r}")
+        need(self.rel_tol >= 0 and self.step_length > 0, "rel_tol >= 0 and step_length > 0 required")
+        need(self.smoothing >= 0 and self.curve_smoothing >= 0, "smoothing and curve_smoothing must be >= 0")
+        need(self.h0 == "eq7" or (isinstance(self.h0, (int, float)) and np.isfinite(self.h0)),
+             f"h0 must be 'eq7' or a height in m, found {self.h0!r}")
+        need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
+        need(self.icp_dofs in ("paper", "full"), f"icp_dofs must be 'paper' or 'full', found {self.icp_dofs!r}")
+        need(int(self.target_samples) >= 3 and int(self.curve_samples) >= 3, "target_samples, curve_samples >= 3")
+        lo, hi = self.p_bounds
+        need(lo < hi < 0, f"p_bounds must be increasing suction pressures (< 0), found {self.p_bounds}")
+        need(self.p_tol > 0 and self.plane_offset >= 0, "p_tol > 0 and plane_offset >= 0 required")
+
+
+@dataclass(frozen=True)
+class MoldDesign:
+    """Result of :func:`design_mold`.
+
+    Attributes:
+        curves: four (m, 3) support centerlines, machine coordinates, m.
+        p_star: the optimal pressure, Pa.
+        R, t: panel pose (machine = R y + t), t in m.
+        scene: the machine scene with the extracted curves (ready for :func:`deflate`).
+        membrane: (n, 3) optimised membrane (interior relaxed at p*), m.
+        metrics: Table-1 metrics (:func:`~flexmold_jax.design.metrics.table1_metrics`)
+            for "initial" (Weingarten start at p*), "optimized" and, with
+            verification, "verification" (re-simulated, pose re-fitted by ICP)
+            and "verification_fixed_pose" (the design's pose).
+        history: per step: D (m^2), boundary MAE (mm), eta, halvings, pose, seconds.
+        snapshots: membrane positions (n, 3) after each step (step 0: the start).
+        timings: seconds per phase.
+        init: the :class:`InitialSupports`; fit: the :class:`WeingartenFit` (None
+            from :func:`optimize_supports`).
+        verification: the re-simulation's :class:`DeflationResult`, or None.
+        target: the :class:`Target` (panel frame points and the final pose).
+        h0: centroid height of the initial curves, m; h0_eq7: what Eq. 7 gave, m (NaN
+            without a Weingarten initialisation).
+        rounds: per design round, its "optimized" and "verification" metrics.
+        verification_pose: (R, t) re-fitted by ICP to the re-simulated membrane, or None.
+    """
+
+    curves: list
+    p_star: float
+    R: np.ndarray
+    t: np.ndarray
+    scene: MachineScene
+    membrane: np.ndarray
+    metrics: dict
+    history: tuple
+    snapshots: tuple
+    timings: dict
+    init: InitialSupports | None
+    fit: WeingartenFit | None
+    verification: DeflationResult | None
+    target: Target
+    h0: float
+    h0_eq7: float
+    rounds: tuple = ()
+    verification_pose: tuple | None = None
+
+
+def _supports(curves, radius) -> tuple[Support, ...]:
+    return tuple(Support(tuple(map(tuple, np.asarray(c, dtype=float).tolist())), radius) for c in curves)
+
+
+def initial_design(panel, scene: MachineScene, options: DesignOptions | None = None):
+    """Weingarten initialisation in machine coordinates.
+
+    Returns (scene with the initial supports, :class:`InitialSupports` (with the h0
+    used), :class:`WeingartenFit`, the h0 of Eq. 7 before clipping, m).
+    """
+    opts = options or DesignOptions()
+    fit = weingarten_fit(panel, opts.weingarten)
+    radius = scene.supports[0].radius
+    R_c = scene.contact_radius(0)
+    init = initial_supports(fit, panel, membrane_size=(scene.membrane.width, scene.membrane.depth),
+                            contact_radius=R_c, plane_offset=opts.plane_offset, samples=opts.curve_samples)
+    h0_eq7 = init.h0
+    h0 = min(h0_eq7, opts.max_h0) if opts.h0 == "eq7" else float(opts.h0)
+    lift = np.array([0.0, h0 - h0_eq7, 0.0])
+    init = dataclasses.replace(init, curves=[c + lift for c in init.curves], t=init.t + lift, h0=h0)
+    posed = Target.from_panel(panel, init.R, init.t, samples=9).posed
+    half = np.max(np.abs(posed[:, [0, 2]]), axis=0)
+    scene = dataclasses.replace(scene, supports=_supports(init.curves, radius),
+                                panel_half_size=(float(half[0]), float(half[1])))
+    return scene, init, fit, h0_eq7
+
+
+def _curve_nodes(curves, tol=1e-9):
+    """Merge the curves' nodes (coincident corner ends become one node).
+
+    Returns (nodes (N, 3), per-curve global node ids, chain edges (E, 2))."""
+    nodes, ids, edges = [], [], []
+    for c in curves:
+        idx = []
+        for q in np.asarray(c, dtype=float):
+            hit = [k for k, r in enumerate(nodes) if np.linalg.norm(r - q) < tol] if len(idx) in (0, len(c) - 1) else []
+            if hit:
+                idx.append(hit[0])
+            else:
+                nodes.append(q)
+                idx.append(len(nodes) - 1)
+        ids.append(np.asarray(idx))
+        edges += list(zip(idx[:-1], idx[1:]))
+    return np.asarray(nodes), ids, np.asarray(edges)
+
+
+class _Loop:
+    """Host-side state of the local-global loop on one deflated membrane.
+
+    ``x, pinned, curve, p``: the deflated state the round starts from (contact
+    set, pipe normals and foot points are taken from it).
+    """
+
+    def __init__(self, scene: MachineScene, x, pinned, curve, p, target: Target, opts: DesignOptions):
+        self.scene, self.opts = scene, opts
+        self.mesh, self.F = scene.mesh, scene.mesh.F
+        self.mat = scene.material_model
+        self.load = panel_load(scene)
+        self.x = np.array(x, dtype=float)
+        self.p = float(p)
+        self.pinned = np.asarray(pinned).copy()
+        self.curve = np.asarray(curve).copy()
+        self.design = self.curve >= 0
+        self.target = target
+        self.sub = None
+        if opts.interior:
+            try:
+                self.sub = interior_problem(self.mesh, self.pinned, target.posed[:, [0, 2]].mean(axis=0),
+                                            scene.bending)
+            except ValueError:
+                pass  # the ring is not closed: fall back to the full membrane
+        self.sub_mesh = self.mesh if self.sub is None else self.sub.mesh
+        self.sub_pinned = self.pinned if self.sub is None else ~self.sub.free
+        # pipe normals and foot points of the design vertices on their curves
+        curves = [s.array for s in scene.supports]
+        self.normals = np.zeros((self.mesh.n_vertices, 3))
+        self.arc = np.zeros(self.mesh.n_vertices)
+        for i, c in enumerate(curves):
+            v = np.nonzero(self.curve == i)[0]
+            if v.size:
+                self.arc[v], foot = arc_parameter(c, self.x[v])
+                d = self.x[v] - foot
+                self.normals[v] = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.dof_index = np.nonzero(self.design)[0]
+        h = mean_edge_length(self.mesh.V_rest, self.mesh.edges)
+        lam = (opts.smoothing * h) ** 2
+        if opts.parametrization == "curve":
+            # design DOFs: displacements of the curves' nodes; each design vertex moves
+            # with its pipe's cross-section (piecewise-linear in arc length)
+            self.nodes, self.node_ids, chain = _curve_nodes(curves)
+            self.A = _interpolation(curves, self.node_ids, self.curve[self.dof_index], self.arc[self.dof_index],
+                                    self.nodes.shape[0])
+            L = ring_laplacian(chain, self.nodes.shape[0], X=self.nodes, units="metric")
+            # a board slid along its own tangent is the same pipe: only directions
+            # normal to the centerline are design directions ("plane"), or only the
+            # mean pipe normal at the contact band ("normal": toward the membrane)
+            self.basis = _normal_bases(self.nodes, chain)
+            if opts.curve_directions == "normal":
+                n = np.asarray(self.A.T @ self.normals[self.dof_index])
+                n = np.einsum("nij,nkj,nk->ni", self.basis, self.basis, n)  # normal to the tangent
+                fallback = self.basis[:, :, 0]  # nodes no vertex touches: the upward normal direction
+                ok = np.linalg.norm(n, axis=1) > 1e-12
+                n[~ok] = fallback[~ok]
+                self.basis = (n / np.linalg.norm(n, axis=1, keepdims=True))[:, :, None]
+        else:  # the paper's: every design vertex is a DOF
+            edges, _ = design_graph(self.mesh.edges, self.design)
+            self.A = sp.identity(self.dof_index.size, format="csr")
+            self.basis = None
+            L = ring_laplacian(edges, self.dof_index.size, X=self.x[self.dof_index], units="metric")
+        self.lam_s = lam
+        self.M = (sp.identity(L.shape[0]) + lam * L).tocsc()  # the Sobolev metric of Eq. 16
+        self.smooth = smoothing_operator(L, lam) if lam > 0 else (lambda G: G)
+        self.mu = None  # Levenberg-Marquardt damping (Gauss-Newton steps)
+
+    # -- evaluation -------------------------------------------------------------------------
+    def objective(self, x=None) -> float:
+        x = self.x if x is None else x
+        corr = closest_points(x, self.F, self.target.posed)
+        return float(point_to_plane(x, self.F, corr, self.target.posed, weights=self.target.weights))
+
+    def _solve(self, x, p):
+        return solve_equilibrium(self.sub_mesh, self.mat, x, self.sub_pinned, p, self.scene.gravity,
+                                 bending=self.scene.bending, load=self.load, tol=self.scene.tol, ramp="none",
+                                 throw=True)
+
+    def value_grad(self, wrt: str, p=None):
+        """D and its gradient with respect to "p" (float) or "x" ((n, 3), design rows), correspondences fixed."""
+        tg = self.target
+        corr = closest_points(self.x, self.F, tg.posed)
+        D = lambda x: point_to_plane(x, self.F, corr, tg.posed, weights=tg.weights)
+        if wrt == "p":
+            val, g = jax.value_and_grad(lambda q: D(self._solve(self.x, q).x))(float(p))
+            return float(val), float(g)
+        val, g = jax.value_and_grad(lambda V: D(self._solve(V, self.p).x))(self.x)
+        return float(val), np.asarray(g)
+
+    def relax(self, x, p=None):
+        """Interior (or full) equilibrium at p (default p*) with the pinned rows of x held; None if it fails."""
+        p = self.p if p is None else p
+        if self.sub is None:
+            sol = solve_equilibrium(self.mesh, self.mat, x, self.pinned, p, self.scene.gravity,
+                                    bending=self.scene.bending, load=self.load, tol=self.scene.tol, ramp="auto")
+        else:
+            sol = solve_interior(self.sub, self.mat, x, p, self.scene.gravity, bending=self.scene.bending,
+                                 load=self.load, tol=self.scene.tol)
+        return np.asarray(sol.x) if sol.converged else None
+
+    # -- steps -------------------------------------------------------------------------------
+    def optimal_pressure(self):
+        """p* (Eq. 11) with the contact set frozen; sets self.p and relaxes to it."""
+        def value_grad(q):
+            x = self.relax(self.x, q)
+            if x is None:
+                raise RuntimeError(f"interior solve failed at {q:g} Pa")
+            self.x, self.p = x, q
+            return self.value_grad("p", q)
+
+        p, history = secant_minimize(value_grad, self.p, self.opts.p_bounds, self.opts.p_tol, 25)
+        self.x, self.p = self.relax(self.x, p), p
+        return p, history
+
+    def icp(self):
+        res = icp_pose(self.x, self.F, self.target.points, self.target.R, self.target.t, self.target.weights,
+                       dofs=self.opts.icp_dofs)
+        self.target = self.target.with_pose(res.R, res.t)
+        return res.D
+
+    def global_step(self, eta):
+        """One smoothed descent step with backtracking (Eq. 16); returns (D, eta used, halvings) or None."""
+        D0, G = self.value_grad("x")
+        S = np.asarray(self.smooth(self._project(self.A.T @ G[self.dof_index])))
+        move = self.A @ S
+        scale = float(np.max(np.linalg.norm(move, axis=1)))
+        if not np.isfinite(scale) or scale == 0:
+            return None
+        eta = self.opts.step_length / scale if eta is None else eta
+        for k in range(self.opts.max_halvings + 1):
+            D = self._try(-eta * S, D0)
+            if D is not None:
+                return D, eta, k
+            eta *= 0.5
+        return None
+
+    def _project(self, V):
+        """Remove the components along the curve tangents (curve mode), (N, 3)."""
+        if self.basis is None:
+            return V
+        return np.einsum("nij,nkj,nk->ni", self.basis, self.basis, V)
+
+    def _try(self, delta, D0):
+        """Move the design by ``delta`` (design DOFs, (N, 3)), relax; keep it if D drops below D0."""
+        x = self.x.copy()
+        x[self.dof_index] += self.A @ delta
+        x = self.relax(x)
+        if x is None:
+            return None
+        D = self.objective(x)
+        if not D < D0:
+            return None
+        self.x = x
+        if self.opts.parametrization == "curve":
+            self.nodes = self.nodes + delta
+        return D
+
+    def jacobian(self):
+        """Residuals r (k,) (D = |r|^2) and their Jacobian (k, 3N) with respect to the design DOFs.
+
+        dr/dx by autodiff per target point (sparse, correspondences fixed), chained
+        with the sensitivity matrix of the interior equilibrium (Eq. 15).
+        """
+        tg = self.target
+        corr = closest_points(self.x, self.F, tg.posed)
+        face = np.asarray(corr.face)
+        idx = self.F[face]  # (k, 3) vertices of each closest face
+        r, Jt = _point_residuals(self.x[idx], np.asarray(corr.bary), tg.posed, np.sqrt(tg.weights))
+        k = r.shape[0]
+        cols = (3 * idx[:, :, None] + np.arange(3)).reshape(k, 9)
+        Jx = sp.csr_matrix((np.asarray(Jt).reshape(k, 9).ravel(), (np.repeat(np.arange(k), 9), cols.ravel())),
+                           shape=(k, 3 * self.mesh.n_vertices))
+        sol = self._solve(self.x, self.p)
+        sub_design = self.dof_index[self.sub_pinned[self.dof_index] & _in_mesh(self.sub_mesh)[self.dof_index]]
+        S = sensitivity_matrix(sol, sub_design)  # (free dofs, 3 |sub_design|)
+        free = np.nonzero(~np.repeat(self.sub_pinned, 3))[0]
+        dd = (3 * sub_design[:, None] + np.arange(3)).ravel()
+        Jd = Jx[:, free] @ S + Jx[:, dd].toarray()  # dr / d x_design (sub-problem design vertices)
+        rows = np.searchsorted(self.dof_index, sub_design)
+        A3 = sp.kron(self.A[rows], sp.identity(3), format="csr")  # design vertex dofs <- design DOFs
+        J = np.asarray(A3.T @ Jd.T).T  # (k, 3N)
+        if self.basis is not None:  # (k, 2N): the two normal directions per node
+            J = np.einsum("knj,nji->kni", J.reshape(k, -1, 3), self.basis).reshape(k, -1)  # (k, cN)
+        return np.asarray(r), J
+
+    def gauss_newton_step(self):
+        """A Levenberg-Marquardt step in the Sobolev metric M = I + lambda_s L; returns (D, mu, tries) or None."""
+        r, J = self.jacobian()
+        D0 = float(r @ r)
+        JTJ, g = J.T @ J, J.T @ r
+        c = 3 if self.basis is None else self.basis.shape[2]
+        M3 = sp.kron(self.M, sp.identity(c)).toarray()
+        if self.mu is None:
+            self.mu = 1e-3 * np.trace(JTJ) / np.trace(M3)
+        for k in range(self.opts.max_halvings + 1):
+            a = -np.linalg.solve(JTJ + self.mu * M3, g).reshape(-1, c)
+            delta = a if self.basis is None else np.einsum("nij,nj->ni", self.basis, a)
+            D = self._try(delta, D0)
+            if D is not None:
+                self.mu = max(self.mu / 3, 1e-12 * np.trace(JTJ) / np.trace(M3))
+                return D, self.mu, k
+            self.mu *= 4
+        return None
+
+    # -- finalise ----------------------------------------------------------------------------
+    def curves(self):
+        """The support centerlines of the current design, machine coordinates, m."""
+        if self.opts.parametrization == "curve":
+            return [self.nodes[ids].copy() for ids in self.node_ids]
+        out = []
+        for i, s in enumerate(self.scene.supports):
+            v = np.nonzero(self.curve == i)[0]
+            centers = self.x[v] - self.scene.contact_radius(i) * self.normals[v]
+            out.append(extract_curve(s.array, self.arc[v], centers, self.opts.curve_smoothing))
+        return out
+
+
+@jax.jit
+def _point_residuals(tri, bary, posed, sw):
+    """Point-to-plane residuals (k,) and their derivatives (k, 3, 3) with respect to the face vertices."""
+    def one(t, b, y, w):
+        n = jnp.cross(t[1] - t[0], t[2] - t[0])
+        return w * jnp.dot(y - b @ t, n / jnp.linalg.norm(n))
+
+    f = jax.vmap(jax.value_and_grad(one))
+    return f(tri, bary, posed, sw)
+
+
+def _normal_bases(nodes, chain) -> np.ndarray:
+    """(N, 3, 2) orthonormal bases of the planes normal to the curve tangents at the nodes."""
+    T = np.zeros_like(nodes)
+    for a, b in chain:
+        d = nodes[b] - nodes[a]
+        d /= np.linalg.norm(d)
+        T[a] += d
+        T[b] += d
+    T /= np.linalg.norm(T, axis=1, keepdims=True)
+    up = np.where(np.abs(T[:, 1:2]) < 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    b1 = up - np.sum(up * T, axis=1, keepdims=True) * T
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    return np.stack([b1, np.cross(T, b1)], axis=2)
+
+
+def _in_mesh(mesh) -> np.ndarray:
+    """(n,) bool: vertices used by the mesh's faces."""
+    used = np.zeros(mesh.n_vertices, bool)
+    used[mesh.F.ravel()] = True
+    return used
+
+
+def _interpolation(curves, node_ids, which, arc, n_nodes):
+    """(k, N) sparse map from node displacements to design-vertex displacements (linear in arc length)."""
+    rows, cols, vals = [], [], []
+    for i, c in enumerate(curves):
+        r = np.nonzero(which == i)[0]
+        s_nodes = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
+        j = np.clip(np.searchsorted(s_nodes, arc[r], side="right") - 1, 0, len(c) - 2)
+        w = (arc[r] - s_nodes[j]) / (s_nodes[j + 1] - s_nodes[j])
+        rows += [r, r]
+        cols += [node_ids[i][j], node_ids[i][j + 1]]
+        vals += [1 - w, w]
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(which.size, n_nodes))
+
+
+def design_mold(panel, scene: MachineScene, options: DesignOptions | None = None, *,
+                checkpoint=None, resume: bool = False) -> MoldDesign:
+    """Design support curves, p* and pose for ``panel`` on the machine ``scene``.
+
+    Weingarten initialisation (:func:`initial_design`), then :func:`optimize_supports`.
+
+    Args:
+        panel: a :class:`~flexmold_jax.geometry.panels.Panel` (or its B-spline surface), panel frame, m.
+        scene: the machine (membrane, material, schedule, contact); its supports are replaced.
+        options: :class:`DesignOptions`.
+        checkpoint: path of an ``.npz`` file written (atomically) after every step.
+        resume: continue from ``checkpoint`` if it exists.
+
+    Returns:
+        :class:`MoldDesign` (metrics of the optimised and of the verified design).
+    """
+    opts = options or DesignOptions()
+    t0 = time.perf_counter()
+    scene0, init, fit, h0_eq7 = initial_design(panel, scene, opts)
+    target = Target.from_panel(panel, init.R, init.t, samples=opts.target_samples)
+    seconds = time.perf_counter() - t0
+    design = optimize_supports(scene0, target, opts, checkpoint=checkpoint, resume=resume)
+    timings = dict(design.timings, weingarten=seconds, total=design.timings["total"] + seconds)
+    return dataclasses.replace(design, timings=timings, init=init, fit=fit, h0=float(init.h0), h0_eq7=float(h0_eq7))
+
+
+def optimize_supports(scene: MachineScene, target: Target, options: DesignOptions | None = None, *,
+                      checkpoint=None, resume: bool = False) -> MoldDesign:
+    """The simulation-based part of the design, from the supports of ``scene`` and the pose of ``target``.
+
+    Deflate at ``scene.pressure``, find p*, run the local-global rounds with
+    verification. Arguments as :func:`design_mold`; ``init`` and ``fit`` of the
+    result are None.
+    """
+    opts = options or DesignOptions()
+    timings = dict(weingarten=0.0, forward=0.0, optimize=0.0, extract=0.0, verify=0.0)
+    t0 = time.perf_counter()
+    scene0 = scene
+    h_start = float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
+    bbox = np.ptp(target.points, axis=0)
+    metric = lambda x, tg: table1_metrics(x, scene0.mesh.F, tg.posed, bbox=bbox)
+
+    saved = _load_checkpoint(checkpoint) if (resume and checkpoint is not None) else None
+    t1 = time.perf_counter()
+    if saved is None:
+        first = deflate(scene0, p=scene.pressure, progress=opts.progress)
+        loop = _Loop(scene0, first.x, first.pinned, first.contact_curve, first.pressure, target, opts)
+        if opts.icp:
+            loop.icp()
+        if opts.optimize_pressure:
+            loop.optimal_pressure()
+        state = dict(round=0, step=0, eta=None, history=[], metrics={"initial": metric(loop.x, loop.target)},
+                     start=(loop.x.copy(), loop.pinned, loop.curve, loop.p))
+        state["history"].append(dict(round=0, step=0, D=loop.objective(), eta=0.0, halvings=0,
+                                     pose=_pose(loop.target), mae_mm=state["metrics"]["initial"]["mae_mm"],
+                                     boundary_mae_mm=state["metrics"]["initial"]["boundary_mae_mm"], seconds=0.0))
+        snapshots = [loop.x.copy()]
+    else:
+        state, loop, snapshots = _restore(saved, scene0, target, opts)
+    timings["forward"] = time.perf_counter() - t1
+
+    verification, vpose = None, None
+    bar = _bar(opts.progress, opts.max_steps * opts.rounds)
+    while True:
+        t2 = time.perf_counter()
+        while state["step"] < opts.max_steps:
+            ts = time.perf_counter()
+            if opts.icp:
+                loop.icp()
+            D_before = loop.objective()
+            step = loop.gauss_newton_step() if opts.optimizer == "gauss-newton" else loop.global_step(state["eta"])
+            if step is None:
+                break
+            D, eta_used, halvings = step
+            state["step"] += 1
+            state["eta"] = 1.5 * eta_used if opts.optimizer == "gradient" else None
+            m = metric(loop.x, loop.target)
+            state["history"].append(dict(round=state["round"], step=len(state["history"]), D=D, eta=eta_used,
+                                         halvings=halvings, pose=_pose(loop.target), mae_mm=m["mae_mm"],
+                                         boundary_mae_mm=m["boundary_mae_mm"], seconds=time.perf_counter() - ts))
+            snapshots.append(loop.x.copy())
+            bar.update(1)
+            bar.set_postfix(D=f"{D:.3e}", mae=f"{m['mae_mm']:.3f} mm")
+            if checkpoint is not None:
+                _save_checkpoint(checkpoint, state, loop, snapshots)
+            if D_before - D < opts.rel_tol * D_before:
+                break
+        state["metrics"]["optimized"] = metric(loop.x, loop.target)
+        timings["optimize"] += time.perf_counter() - t2
+        t3 = time.perf_counter()
+        curves = loop.curves()
+        final_scene = dataclasses.replace(scene0, supports=_supports(curves, scene0.supports[0].radius))
+        timings["extract"] += time.perf_counter() - t3
+        if not opts.verify:
+            break
+        t4 = time.perf_counter()
+        verification = deflate(final_scene, p=loop.p, progress=opts.progress)
+        state["metrics"]["verification_fixed_pose"] = metric(verification.x, loop.target)
+        res = icp_pose(verification.x, scene0.mesh.F, target.points, loop.target.R, loop.target.t, target.weights,
+                       dofs=opts.icp_dofs)
+        vpose = (res.R, res.t)
+        state["metrics"]["verification"] = metric(verification.x, loop.target.with_pose(res.R, res.t))
+        state.setdefault("rounds", []).append(dict(optimized=state["metrics"]["optimized"],
+                                                   verification=state["metrics"]["verification"]))
+        timings["verify"] += time.perf_counter() - t4
+        if state["round"] + 1 >= opts.rounds:
+            break
+        # next round: continue from the machine's own state with the extracted pipes
+        state.update(round=state["round"] + 1, step=0, eta=None,
+                     start=(verification.x, verification.pinned, verification.contact_curve, loop.p))
+        loop = _Loop(final_scene, verification.x, verification.pinned, verification.contact_curve, loop.p,
+                     loop.target.with_pose(res.R, res.t), opts)
+        scene0 = final_scene
+    bar.close()
+    timings["total"] = time.perf_counter() - t0
+    return MoldDesign(curves, float(loop.p), loop.target.R, loop.target.t, final_scene, loop.x, state["metrics"],
+                      tuple(state["history"]), tuple(snapshots), timings, None, None, verification, loop.target,
+                      h_start, float("nan"), tuple(state.get("rounds", ())),
+                      vpose)
+
+
+def _save_checkpoint(path, state, loop: _Loop, snapshots):
+    """Everything needed to continue the loop (npz, written atomically)."""
+    import json
+
+    from ..output import atomic_path
+
+    x0, pinned, curve, p = state["start"]
+    meta = dict(round=state["round"], step=state["step"], eta=state["eta"], history=state["history"],
+                metrics=state["metrics"], rounds=state.get("rounds", []), p=loop.p,
+                R=np.asarray(loop.target.R).tolist(), t=np.asarray(loop.target.t).tolist(),
+                n_curves=len(loop.scene.supports))
+    arrays = {f"support_{i}": s.array for i, s in enumerate(loop.scene.supports)}
+    if loop.opts.parametrization == "curve":
+        arrays["nodes"] = loop.nodes
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=json.dumps(meta), x=loop.x, start_x=x0, start_pinned=pinned, start_curve=curve,
+                     snapshots=np.asarray(snapshots), **arrays)
+
+
+def _load_checkpoint(path):
+    from pathlib import Path
+
+    if not Path(path).exists():
+        return None
+    import json
+
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    data["meta"] = json.loads(str(data["meta"]))
+    return data
+
+
+def _restore(saved, scene0, target, opts):
+    meta = saved["meta"]
+    scene = dataclasses.replace(scene0, supports=_supports([saved[f"support_{i}"] for i in range(meta["n_curves"])],
+                                                           scene0.supports[0].radius))
+    loop = _Loop(scene, saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"],
+                 target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts)
+    loop.x = saved["x"].copy()
+    if "nodes" in saved:
+        loop.nodes = saved["nodes"].copy()
+    state = dict(round=meta["round"], step=meta["step"], eta=meta["eta"], history=meta["history"],
+                 metrics=meta["metrics"], rounds=meta["rounds"],
+                 start=(saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"]))
+    return state, loop, list(saved["snapshots"])
+
+
+def _pose(target: Target) -> dict:
+    return dict(R=np.asarray(target.R).tolist(), t=np.asarray(target.t).tolist())
+
+
+def _bar(enabled, total):
+    from tqdm.auto import tqdm
+    return tqdm(total=total, desc="designing", unit="step", disable=not enabled)

@@ -1,0 +1,65 @@
+"""The local-global design loop against targets it can reach exactly (issue: inverse design).
+
+A reachable target is a membrane the machine itself made: deflate with known
+supports, crop the panel region, and express it in a panel frame moved by a
+known pose. Starting from boards lifted or lowered by up to 0.8 mm, the design
+must bring the membrane within 0.01 mm of the target, and the re-simulation
+from scratch with the extracted boards must reproduce it. Pose and pressure
+are held at their true values here: tilting the panel and tilting the boards,
+or lifting all four boards and changing p, trade off against each other (ICP
+on its own is tested in test_icp.py).
+
+The boards themselves are recovered only to a few tenths of a millimetre: a
+board moved along the membrane's tangent plane where the membrane leaves it
+changes the interior by far less than it moves (a near-null direction of the
+forward map), so the recovered curves are bounded here at 1 mm, and the
+closing measure is the re-simulated membrane.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flexmold_jax.design.icp import rotation_exp
+from flexmold_jax.design.mold import DesignOptions, optimize_supports
+from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene
+
+
+@pytest.fixture(scope="module")
+def reachable():
+    scene = default_scene(membrane=MembraneConfig(edge=0.015, coarse_edge=0.03, fine_half_size=0.16))
+    truth = deflate(scene)
+    inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
+    R_true, t_true = rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0])
+    # panel-frame points y with R_true y + t_true = the machine's membrane
+    y = (truth.x[inside] - t_true) @ R_true
+    lifts = (0.0008, -0.0005, 0.0004, 0.0)
+    wrong = tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
+                  for s, d in zip(scene.supports, lifts))
+    start = dataclasses.replace(scene, supports=wrong)
+    opts = DesignOptions(max_steps=8, rounds=1, verify=True, optimize_pressure=False, icp=False, rel_tol=1e-4)
+    design = optimize_supports(start, Target(y, R_true, t_true), opts)
+    return scene, truth, design, R_true, t_true
+
+
+def test_reachable_target_is_matched(reachable):
+    design = reachable[2]
+    assert design.metrics["initial"]["mae_mm"] > 0.1  # the perturbed start is far off
+    assert design.metrics["optimized"]["mae_mm"] < 0.01
+
+
+def test_reachable_supports_are_recovered(reachable):
+    from flexmold_jax.design.curves import arc_parameter
+
+    scene, truth, design, _, _ = reachable
+    # the re-simulation with the extracted boards reproduces the target
+    assert design.metrics["verification_fixed_pose"]["mae_mm"] < 0.02
+    for i, (c, s) in enumerate(zip(design.curves, scene.supports)):
+        _, foot = arc_parameter(s.array, c)
+        assert np.linalg.norm(c - foot, axis=1).max() < 1e-3, f"support {i}"
+
+
+def test_objective_decreases_monotonically(reachable):
+    D = [h["D"] for h in reachable[2].history]
+    assert len(D) >= 3
+    assert np.all(np.diff(D) < 0)
