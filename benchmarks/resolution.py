@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -24,12 +25,20 @@ from flexmold_jax.output import atomic_path, write_json
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(edge: float, coarse: float | None):
+def run(edge: float, coarse: float | None, cache: Path):
+    """Deflate at one resolution; each run is cached (npz) so an interrupted study resumes."""
     scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=None if coarse is None or coarse <= edge
                                                   else coarse))
+    path = cache / f"edge_{edge * 1e4:.0f}_coarse_{(coarse or 0) * 1e4:.0f}.npz"
+    if path.exists():
+        z = np.load(path)
+        return scene, SimpleNamespace(x=z["x"], steps=range(int(z["steps"])), contact=z["contact"]), float(z["time"])
     t = time.perf_counter()
     res = deflate(scene)
-    return scene, res, time.perf_counter() - t
+    t = time.perf_counter() - t
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(path, x=res.x, steps=len(res.steps), contact=res.contact, time=t)
+    return scene, res, t
 
 
 def main():
@@ -40,7 +49,7 @@ def main():
     args = ap.parse_args()
     runs = []
     for e in sorted(args.edges, reverse=True):
-        scene, res, t = run(e, args.coarse)
+        scene, res, t = run(e, args.coarse, args.out.parent / "resolution_runs")
         runs.append((e, scene, res, t))
         print(f"edge {e * 1e3:5.2f} mm: {scene.mesh.n_vertices:6d} vertices, {t:7.2f} s, "
               f"{len(res.steps)} steps, {int(res.contact.sum())} contacts")

@@ -78,10 +78,18 @@ class DesignOptions:
         max_steps: local-global iterations per round at most.
         rounds: design rounds; each ends with the verification re-simulation, and
             the next round starts from that re-simulated machine state.
-        optimizer: "gauss-newton" (default): Levenberg-Marquardt on the point-to-plane
-            residuals, Jacobian from the sensitivity matrix (Eq. 15), damped in
-            the smoothing metric I + lambda_s L; "gradient": the paper's smoothed
-            gradient descent (Eq. 16) with backtracking.
+        optimizer: "gradient" (default): the paper's smoothed gradient descent
+            (Eq. 16) with backtracking; "gauss-newton": Levenberg-Marquardt on the
+            point-to-plane residuals, Jacobian from the sensitivity matrix (Eq. 15),
+            damped in the smoothing metric I + lambda_s L. Gauss-Newton drives the
+            frozen-contact model far lower (TP1: 0.022 mm MAE) but over-fits it:
+            its re-simulation verified at 0.34 mm, against 0.10 mm for the smoothed
+            descent, which moves only along well-determined directions; "lbfgs" / "adam": optax on
+            the raw gradient (the ablation of Sec. 5.4.2's smoothing; set
+            ``smoothing = 0`` and ``parametrization = "vertex"`` for the paper's
+            setting without it).
+        learning_rate: optax step size (adam: m per step; lbfgs: scale of its
+            direction before backtracking).
         parametrization: "curve" (default): the design DOFs are displacements of
             the centerline nodes, and each design vertex moves with its pipe's
             cross-section (what moving a board does to membrane stuck on it);
@@ -113,7 +121,8 @@ class DesignOptions:
 
     max_steps: int = 40
     rounds: int = 2
-    optimizer: str = "gauss-newton"
+    optimizer: str = "gradient"
+    learning_rate: float = 2e-4
     parametrization: str = "curve"
     curve_directions: str = "plane"
     rel_tol: float = 1e-3
@@ -142,8 +151,9 @@ class DesignOptions:
                 raise ValueError(msg)
         need(int(self.max_steps) >= 0 and int(self.max_halvings) >= 0, "max_steps and max_halvings must be >= 0")
         need(int(self.rounds) >= 1, f"rounds must be >= 1, found {self.rounds}")
-        need(self.optimizer in ("gauss-newton", "gradient"),
-             f"optimizer must be 'gauss-newton' or 'gradient', found {self.optimizer!r}")
+        need(self.optimizer in ("gauss-newton", "gradient", "lbfgs", "adam"),
+             f"optimizer must be 'gauss-newton', 'gradient', 'lbfgs' or 'adam', found {self.optimizer!r}")
+        need(self.learning_rate > 0, f"learning_rate must be positive, found {self.learning_rate}")
         need(self.curve_directions in ("normal", "plane"),
              f"curve_directions must be 'normal' or 'plane', found {self.curve_directions!r}")
         need(self.parametrization in ("curve", "vertex"),
@@ -390,6 +400,26 @@ class _Loop:
             eta *= 0.5
         return None
 
+    def optax_step(self, tx, opt_state):
+        """One step of an optax transformation on the raw design gradient (ablation, no smoothing).
+
+        L-BFGS directions are backtracked on D; other transformations (Adam) are
+        taken as they come. Returns ((D, |update|, halvings) or None, new state).
+        """
+        D0, G = self.value_grad("x")
+        g = self._project(np.asarray(self.A.T @ G[self.dof_index]))
+        params = getattr(self, "offset", np.zeros_like(g))
+        updates, opt_state = tx.update(jnp.asarray(g), opt_state, jnp.asarray(params))
+        u = np.asarray(updates)
+        backtrack = self.opts.optimizer == "lbfgs"
+        for k in range(self.opts.max_halvings + 1 if backtrack else 1):
+            D = self._try(u, D0 if backtrack else np.inf)
+            if D is not None:
+                self.offset = params + u
+                return (D, float(np.abs(u).max()), k), opt_state
+            u = 0.5 * u
+        return None, opt_state
+
     def _project(self, V):
         """Remove the components along the curve tangents (curve mode), (N, 3)."""
         if self.basis is None:
@@ -589,7 +619,15 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
             if opts.icp:
                 loop.icp()
             D_before = loop.objective()
-            step = loop.gauss_newton_step() if opts.optimizer == "gauss-newton" else loop.global_step(state["eta"])
+            if opts.optimizer == "gauss-newton":
+                step = loop.gauss_newton_step()
+            elif opts.optimizer == "gradient":
+                step = loop.global_step(state["eta"])
+            else:
+                if state.get("optax") is None:
+                    state["optax"] = _optax(opts)
+                    state["optax_state"] = state["optax"].init(jnp.zeros((loop.A.shape[1], 3)))
+                step, state["optax_state"] = loop.optax_step(state["optax"], state["optax_state"])
             if step is None:
                 break
             D, eta_used, halvings = step
@@ -638,6 +676,14 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                       tuple(state["history"]), tuple(snapshots), timings, None, None, verification, loop.target,
                       h_start, float("nan"), tuple(state.get("rounds", ())),
                       vpose)
+
+
+def _optax(opts: DesignOptions):
+    import optax
+
+    if opts.optimizer == "adam":
+        return optax.adam(opts.learning_rate)
+    return optax.chain(optax.scale_by_lbfgs(), optax.scale(-1.0))
 
 
 def _save_checkpoint(path, state, loop: _Loop, snapshots):

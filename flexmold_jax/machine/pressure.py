@@ -138,11 +138,11 @@ def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: floa
         def D(q):
             sol = solve_equilibrium(mesh, mat, state["x"], start.pinned, q, scene.gravity, bending=scene.bending,
                                     load=load, tol=scene.tol, ramp="none", throw=True)
-            state["sol"] = sol
+            state["context"] = sol.context  # concrete solution (sol.x carries the derivative)
             return point_to_plane(sol.x, mesh.F, corr, posed, weights=w)
 
         val, grad = jax.value_and_grad(D)(pp)
-        state["x"] = np.asarray(jax.lax.stop_gradient(state["sol"].x))
+        state["x"] = np.asarray(state["context"].x).reshape(-1, 3)
         return float(val), float(grad)
 
     p, history = secant_minimize(value_grad, p, bounds, tol, max_iter)

@@ -1,0 +1,81 @@
+"""Design-loop ablation on a reachable target: optimisers, smoothing, parameterisation.
+
+    python benchmarks/design_ablation.py [--steps 15] [--out benchmarks/results/design_ablation.json]
+
+The target is a membrane the machine made (default scene, known boards); the
+design starts from boards lifted or lowered by up to 0.8 mm, pose and pressure
+held at their true values (as in tests/test_design.py). Compared:
+
+* Gauss-Newton (Levenberg-Marquardt in the smoothing metric) on the curve nodes (default),
+* the paper's smoothed gradient descent (Eq. 16) on curve nodes and on free vertices,
+* optax L-BFGS and Adam on the free vertices without smoothing (the ablation of Sec. 5.4.2).
+
+Reported per variant: accepted steps, optimisation time, final MAE/MAX, the
+re-simulated (verification) MAE, and the roughness of the extracted curves
+(RMS second difference of the centerline nodes, mm).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexmold_jax.design.mold import DesignOptions, optimize_supports
+from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene
+from flexmold_jax.output import write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+
+VARIANTS = {
+    "gauss-newton (curve)": dict(optimizer="gauss-newton"),
+    "smoothed descent (curve)": dict(optimizer="gradient"),
+    "smoothed descent (vertex, paper)": dict(optimizer="gradient", parametrization="vertex"),
+    "lbfgs (vertex, no smoothing)": dict(optimizer="lbfgs", parametrization="vertex", smoothing=0.0),
+    "adam (vertex, no smoothing)": dict(optimizer="adam", parametrization="vertex", smoothing=0.0),
+}
+
+
+def reachable_problem(edge=0.015):
+    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16))
+    truth = deflate(scene)
+    inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
+    lifts = (0.0008, -0.0005, 0.0004, 0.0)
+    wrong = tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
+                  for s, d in zip(scene.supports, lifts))
+    return scene, dataclasses.replace(scene, supports=wrong), Target(truth.x[inside])
+
+
+def roughness_mm(curves) -> float:
+    return float(np.sqrt(np.mean(np.concatenate([np.sum(np.diff(c, 2, axis=0) ** 2, axis=1) for c in curves]))) * 1e3)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=15)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "design_ablation.json")
+    args = ap.parse_args()
+    truth_scene, start, target = reachable_problem()
+    rows = []
+    for name, kw in VARIANTS.items():
+        opts = DesignOptions(max_steps=args.steps, rounds=1, verify=True, optimize_pressure=False, icp=False,
+                             rel_tol=1e-6, **kw)
+        t = time.perf_counter()
+        d = optimize_supports(start, target, opts)
+        m, v = d.metrics["optimized"], d.metrics["verification_fixed_pose"]
+        rows.append(dict(variant=name, options=kw, steps=len(d.history) - 1, optimize_s=d.timings["optimize"],
+                         total_s=time.perf_counter() - t, mae_mm=m["mae_mm"], max_mm=m["max_mm"],
+                         verification_mae_mm=v["mae_mm"], verification_max_mm=v["max_mm"],
+                         curve_roughness_mm=roughness_mm(d.curves),
+                         truth_roughness_mm=roughness_mm([s.array for s in truth_scene.supports]),
+                         mae_history_mm=[h["mae_mm"] for h in d.history]))
+        print(f"{name:34s} steps {rows[-1]['steps']:3d}  opt {rows[-1]['optimize_s']:6.1f} s  MAE {m['mae_mm']:.4f} mm"
+              f"  verified {v['mae_mm']:.4f} mm  roughness {rows[-1]['curve_roughness_mm']:.4f} mm", flush=True)
+    write_json(args.out, dict(steps=args.steps, runs=rows))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
