@@ -28,8 +28,11 @@ an empty scratch folder, which must still be empty afterwards; the output folder
 unchanged too). Their type and message go into the same tables.
 
 Outputs in DIR: ``stress.json`` (every record) and ``stress.md`` (converged runs, named failures,
-bad-input results). The wall time of the first run on each mesh includes JIT compilation
-(``compiled`` column). ``--slice small`` is the handful of cases ``tests/test_stress.py`` runs.
+bad-input results). The wall time of the first run on each mesh size and pattern includes JIT
+compilation (``compiled``, "+jit" in the table; a run that first takes a new solver path, e.g. the
+first ramped one, compiles too). ``--slice small`` is the six 11 x 11 cases ``tests/test_stress.py``
+runs (~25 s cold, ~6 s with the JIT cache); ``--slice full`` is 58 runs, ~45 min on a shared 2-core
+machine, dominated by the soft-load runs on the 2 mm (101 x 101) meshes.
 """
 from __future__ import annotations
 

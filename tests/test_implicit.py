@@ -116,6 +116,7 @@ def test_jvp_matches_finite_differences_and_vjp(setup, rng):
 
 def test_factorisation_is_computed_once_and_reused(setup):
     mesh, pinned = setup[0], setup[1]
+    sparsax.clear_cache()  # an earlier test may have left this very factor cached
     c0 = sparsax.factorization_count()
     sol_holder = {}
 

@@ -220,7 +220,19 @@ class MachineRun:
             if trial is None:
                 raise DeflationError(f"Newton failed at {p_next:g} Pa even with the minimum step {sched.min_step:g} Pa")
             n_before = len(self.events)
-            sol = self.project_and_pin(trial, p_next, len(self.steps), polish=p_next <= p_to + 1e-9)
+            saved = self.pinned.copy(), self.curve.copy()
+            try:
+                new = self.project_and_pin(trial, p_next, len(self.steps), polish=p_next <= p_to + 1e-9)
+            except DeflationError:
+                if step <= sched.min_step * (1 + 1e-9):
+                    raise
+                # a re-solve after projection failed (e.g. a slack membrane near p = 0):
+                # undo this step's contacts and retry with half the load step
+                self.pinned, self.curve = saved
+                del self.events[n_before:]
+                step = max(step / 2, sched.min_step)
+                continue
+            sol = new
             self.steps.append(dict(pressure=float(p_next), iterations=int(trial.iterations),
                                    new_contacts=len(self.events) - n_before, max_penetration_m=max(depth, 0.0)))
             if self.bar is not None:
