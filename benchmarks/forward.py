@@ -55,7 +55,6 @@ def bench_sheet(n_side: int) -> dict:
     first = time.perf_counter() - t0
     x = _flat(mesh, sol.x)
     topo = topology(mesh)
-    Ax = _free_hessian(x, params, topo, prob.scatter, prob.sel, terms, False, prob.pattern.nnz)
     n_free, n_sys = prob.free.size, prob.sys.free.size  # Newton factors the Dirichlet system (n_sys DOFs)
     b = jnp.ones(n_sys)
     factor = lambda: sparsax.factor(prob.Ai, prob.Aj, prob.hessian(x, params, False) * (1 + 1e-12 * np.random.rand()), n_sys)
