@@ -55,7 +55,7 @@ import scipy.sparse as sp
 
 from ..machine.deflate import DeflationResult, deflate, panel_load
 from ..machine.interior import interior_problem, solve_interior
-from ..machine.pressure import Target, secant_minimize
+from ..machine.pressure import Target, objective_at, secant_minimize
 from ..machine.scene import MachineScene, Support
 from ..solve.equilibrium import solve_equilibrium
 from ..solve.sensitivity import sensitivity_matrix
@@ -333,9 +333,7 @@ class _Loop:
 
     # -- evaluation -------------------------------------------------------------------------
     def objective(self, x=None) -> float:
-        x = self.x if x is None else x
-        corr = closest_points(x, self.F, self.target.posed)
-        return float(point_to_plane(x, self.F, corr, self.target.posed, weights=self.target.weights))
+        return objective_at(self.mesh, self.x if x is None else x, self.target)
 
     def _solve(self, x, p):
         return solve_equilibrium(self.sub_mesh, self.mat, x, self.sub_pinned, p, self.scene.gravity,

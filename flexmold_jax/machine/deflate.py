@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..energy.api import shell_params
+from ..energy.gravity import vertex_areas
 from ..energy.shell import terms_for
 from ..solve.newton import NewtonOptions, newton_solve
 from ..solve.solution import Solution
@@ -107,10 +108,9 @@ def panel_load(scene: MachineScene):
     if scene.panel_weight <= 0:
         return None
     mesh = scene.mesh
-    area = np.zeros(mesh.n_vertices)
     x = mesh.V_rest[mesh.F]
     A = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-    np.add.at(area, mesh.F.ravel(), np.repeat(A / 3, 3))
+    area = np.asarray(vertex_areas(A, mesh.F, mesh.n_vertices))  # the lumping gravity uses
     return scene.panel_weight * area * scene.panel_mask()
 
 
