@@ -39,7 +39,7 @@ VARIANTS = {
 
 
 def reachable_problem(edge=0.015):
-    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16))
+    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=None))
     truth = deflate(scene)
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
     lifts = (0.0008, -0.0005, 0.0004, 0.0)

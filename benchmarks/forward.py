@@ -57,7 +57,8 @@ def bench_sheet(n_side: int) -> dict:
     topo = topology(mesh)
     n_free, n_sys = prob.free.size, prob.sys.free.size  # Newton factors the Dirichlet system (n_sys DOFs)
     b = jnp.ones(n_sys)
-    factor = lambda: sparsax.factor(prob.Ai, prob.Aj, prob.hessian(x, params, False) * (1 + 1e-12 * np.random.rand()), n_sys)
+    Ax = prob.hessian(x, params, False)[0]  # the system Newton factors (perturbed so each repeat refactors)
+    factor = lambda: sparsax.factor(prob.Ai, prob.Aj, Ax * (1 + 1e-12 * np.random.rand()), n_sys)
     tok = factor()
     res = dict(
         n_vertices=mesh.n_vertices, n_free_dof=int(n_free), n_system_dof=int(n_sys), hessian_nnz_free=int(prob.sys.sel.size),

@@ -5,7 +5,8 @@
 Dome set-up (0.3 m square, boundary pinned, p = -1000 Pa, gravity). The gradient
 of a point-to-plane objective with respect to the pressure and all pinned
 positions costs the stability-check factorisation at the solution plus one
-back-substitution; its time is (time of forward + gradient) - (time of forward).
+back-substitution; its time is (time of forward + gradient) - (time of forward),
+medians of three repeats.
 S (Eq. 15) is built for a ring of design vertices (the pinned boundary) with one
 factorisation and a multi-right-hand-side solve. Writes JSON (default
 benchmarks/results/gradient.json).
@@ -28,7 +29,7 @@ from flexmold_jax.solve import sensitivity_matrix
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench(n_side: int) -> dict:
+def bench(n_side: int, repeats: int = 3) -> dict:
     mesh = fm.rectangle(0.3, 0.3, n_side, n_side)
     mat, pinned = fm.Material(), mesh.boundary_vertex
     ref = fm.solve_equilibrium(mesh, mat, mesh.V_rest, pinned, -1000.0, 9.81)
@@ -42,8 +43,11 @@ def bench(n_side: int) -> dict:
     V0 = jnp.asarray(mesh.V_rest)
     grad = jax.grad(D, argnums=(0, 1))
     D(V0, -1000.0), grad(V0, -1000.0)  # compile
-    t = time.perf_counter(); D(V0, -1001.0); t_fwd = time.perf_counter() - t
-    t = time.perf_counter(); jax.block_until_ready(grad(V0, -1002.0)); t_both = time.perf_counter() - t
+    fwd, both = [], []
+    for k in range(repeats):  # new pressures each time, so nothing is served from a cache
+        t = time.perf_counter(); D(V0, -1001.0 - 2 * k); fwd.append(time.perf_counter() - t)
+        t = time.perf_counter(); jax.block_until_ready(grad(V0, -1002.0 - 2 * k)); both.append(time.perf_counter() - t)
+    t_fwd, t_both = float(np.median(fwd)), float(np.median(both))
     sol = fm.solve_equilibrium(mesh, mat, mesh.V_rest, pinned, -1000.0, 9.81, check_stability=True)
     t = time.perf_counter(); S = sensitivity_matrix(sol); t_S = time.perf_counter() - t
     res = dict(n_vertices=mesh.n_vertices, forward_s=t_fwd, forward_plus_gradient_s=t_both,

@@ -1,13 +1,19 @@
 """Run time against error for the default machine scene (issue: choose the default resolution).
 
-    python benchmarks/resolution.py [--edges 0.02 0.015 0.01 0.0075 0.005 0.0035 0.0025] [--coarse 0.02]
+    python benchmarks/resolution.py [--runs EDGE[:BAND[:STEP[:PEN[:PROJ[:PATTERN]]]]] ...] [--reference SPEC] [--coarse 0.03]
 
-The default scene (four gently curved supports around a 205 x 205 mm panel
-region, p = -1000 Pa) is deflated on meshes whose edge length in the support
-region is each of ``--edges`` (graded to ``--coarse`` toward the clamp). The
-error of a run is the distance of its panel-region vertices to the finest
-run's membrane (closest points on its triangles), mean and max in mm. Writes
-benchmarks/results/resolution.json and resolution.png (time against error).
+Each run deflates the default scene (four gently curved supports around a
+205 x 205 mm panel region, p = -1000 Pa) on a graded mesh: EDGE (m) in the
+centre, growing to ``--coarse`` toward the clamp, and, with BAND (m), bands of
+that spacing across each support board (``membrane.band_edge``; "-" for none);
+STEP (Pa), PEN (m), PROJ ("path" or "radial") and PATTERN ("alternating" or
+"regular") set ``schedule.step``, ``schedule.max_penetration``,
+``contact.projection`` and ``membrane.pattern`` (empty: the defaults).
+The error of a run is the distance of its panel-region vertices to the
+reference run's membrane (closest points on its triangles), mean and max in mm.
+Runs are cached as npz in ``benchmarks/results/resolution_runs/`` (gitignored),
+so an interrupted study resumes. Writes benchmarks/results/resolution.json and
+resolution.png (time against error).
 """
 from __future__ import annotations
 
@@ -19,17 +25,35 @@ from types import SimpleNamespace
 import numpy as np
 
 from flexmold_jax.design.objective import closest_points
-from flexmold_jax.machine import MembraneConfig, deflate, default_scene
+from flexmold_jax.machine import ContactConfig, MembraneConfig, Schedule, deflate, default_scene
 from flexmold_jax.output import atomic_path, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_RUNS = ["0.02:-", "0.015:-", "0.01:-", "0.0075:-", "0.02:0.003", "0.02:0.002", "0.015:0.002", "0.01:0.002",
+                "0.02:0.0015", "0.02:0.002:50", "0.02:0.002:200:0.0003"]
+REFERENCE = "0.01:0.0015:50:0.0003"
 
 
-def run(edge: float, coarse: float | None, cache: Path):
-    """Deflate at one resolution; each run is cached (npz) so an interrupted study resumes."""
-    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=None if coarse is None or coarse <= edge
-                                                  else coarse))
-    path = cache / f"edge_{edge * 1e4:.0f}_coarse_{(coarse or 0) * 1e4:.0f}.npz"
+def parse(spec: str, coarse: float):
+    parts = spec.split(":") + [""] * 5
+    sched = Schedule()
+    return dict(edge=float(parts[0]), band_edge=None if parts[1] in ("-", "") else float(parts[1]),
+                step=float(parts[2] or sched.step), max_penetration=float(parts[3] or sched.max_penetration),
+                projection=parts[4] or ContactConfig().projection, pattern=parts[5] or MembraneConfig().pattern,
+                coarse=max(coarse, float(parts[0])))
+
+
+def run(spec: str, coarse: float, cache: Path):
+    """Deflate one configuration; cached (npz)."""
+    c = parse(spec, coarse)
+    scene = default_scene(membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
+                                                  pattern=c["pattern"]),
+                          schedule=Schedule(step=c["step"], max_penetration=c["max_penetration"]),
+                          contact=ContactConfig(projection=c["projection"]))
+    band = "none" if c["band_edge"] is None else f"{c['band_edge']:g}w{scene.membrane.band_half_width:g}"
+    path = cache / (f"run_{c['edge']:g}_{band}_{c['step']:g}_{c['max_penetration']:g}_"
+                    f"{c['projection']}{'' if c['pattern'] == 'alternating' else '_' + c['pattern']}"
+                    f"_coarse_{c['coarse']:g}.npz")
     if path.exists():
         z = np.load(path)
         return scene, SimpleNamespace(x=z["x"], steps=range(int(z["steps"])), contact=z["contact"]), float(z["time"])
@@ -43,47 +67,51 @@ def run(edge: float, coarse: float | None, cache: Path):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--edges", type=float, nargs="*", default=[0.02, 0.015, 0.01, 0.0075, 0.005, 0.0035, 0.0025])
-    ap.add_argument("--coarse", type=float, default=0.02, help="edge length toward the clamp, m")
+    ap.add_argument("--runs", nargs="*", default=DEFAULT_RUNS, help="EDGE[:BAND[:STEP[:PEN]]] per run")
+    ap.add_argument("--reference", default=REFERENCE, help="the run the others are compared with")
+    ap.add_argument("--coarse", type=float, default=0.03, help="edge length toward the clamp, m")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "resolution.json")
     args = ap.parse_args()
-    runs = []
-    for e in sorted(args.edges, reverse=True):
-        scene, res, t = run(e, args.coarse, args.out.parent / "resolution_runs")
-        runs.append((e, scene, res, t))
-        print(f"edge {e * 1e3:5.2f} mm: {scene.mesh.n_vertices:6d} vertices, {t:7.2f} s, "
-              f"{len(res.steps)} steps, {int(res.contact.sum())} contacts")
-    e_ref, sc_ref, ref, _ = runs[-1]
+    cache = args.out.parent / "resolution_runs"
+    sc_ref, ref, t_ref = run(args.reference, args.coarse, cache)
+    print(f"reference {args.reference}: {sc_ref.mesh.n_vertices} vertices, {t_ref:.1f} s")
     rows = []
-    for e, scene, res, t in runs:
-        mask = scene.panel_mask()
-        pts = res.x[mask]
+    for spec in args.runs:
+        scene, res, t = run(spec, args.coarse, cache)
+        pts = res.x[scene.panel_mask()]
         corr = closest_points(ref.x, sc_ref.mesh.F, pts)
-        tri = ref.x[sc_ref.mesh.F[np.asarray(corr.face)]]
-        proj = np.einsum("ij,ijk->ik", np.asarray(corr.bary), tri)
+        proj = np.einsum("ij,ijk->ik", np.asarray(corr.bary), ref.x[sc_ref.mesh.F[np.asarray(corr.face)]])
         d = np.linalg.norm(pts - proj, axis=1) * 1e3
-        rows.append(dict(edge_m=e, n_vertices=scene.mesh.n_vertices, time_s=t, mean_error_mm=float(d.mean()),
-                         max_error_mm=float(d.max()), steps=len(res.steps), contacts=int(res.contact.sum()),
-                         reference_edge_m=e_ref))
-        print(f"edge {e * 1e3:5.2f} mm: mean {d.mean():.4f} mm, max {d.max():.4f} mm, {t:.1f} s")
-    ok = [r for r in rows[:-1] if r["mean_error_mm"] < 0.05]
-    choice = min(ok, key=lambda r: r["time_s"]) if ok else None
-    write_json(args.out, dict(coarse_edge_m=args.coarse, runs=rows, default_choice=choice))
+        centre = int(np.argmin(np.linalg.norm(scene.mesh.V_rest[:, [0, 2]], axis=1)))
+        rows.append(dict(run=spec, **parse(spec, args.coarse), n_vertices=scene.mesh.n_vertices, time_s=t,
+                         mean_error_mm=float(d.mean()), max_error_mm=float(d.max()),
+                         centre_height_mm=float(res.x[centre, 1] * 1e3), steps=len(res.steps),
+                         contacts=int(res.contact.sum())))
+        print(f"{spec:>24}: {scene.mesh.n_vertices:6d} vertices, {t:6.1f} s, centre {rows[-1]['centre_height_mm']:.3f} mm, "
+              f"error mean {d.mean():.3f} / max {d.max():.3f} mm")
+    centre = int(np.argmin(np.linalg.norm(sc_ref.mesh.V_rest[:, [0, 2]], axis=1)))
+    reference = dict(run=args.reference, **parse(args.reference, args.coarse), n_vertices=sc_ref.mesh.n_vertices,
+                     time_s=t_ref, centre_height_mm=float(ref.x[centre, 1] * 1e3))
+    write_json(args.out, dict(coarse_edge_m=args.coarse, reference=reference, runs=rows))
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
-    r = rows[:-1]
-    ax.loglog([x["time_s"] for x in r], [x["mean_error_mm"] for x in r], "o-", label="mean")
-    ax.loglog([x["time_s"] for x in r], [x["max_error_mm"] for x in r], "s--", label="max")
-    for x in r:
-        ax.annotate(f"{x['edge_m'] * 1e3:g} mm", (x["time_s"], x["mean_error_mm"]), fontsize=7)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for banded, mark in ((False, "s"), (True, "o")):
+        r = [x for x in rows if (x["band_edge"] is not None) == banded]
+        if r:
+            ax.loglog([x["time_s"] for x in r], [x["mean_error_mm"] for x in r], mark,
+                      label="bands across the boards" if banded else "no bands")
+        for x in r:
+            ax.annotate(x["run"], (x["time_s"], x["mean_error_mm"]), fontsize=6)
     ax.axhline(0.05, color="gray", lw=0.8, ls=":")
-    ax.set_xlabel("time per deflation [s]"); ax.set_ylabel("error vs finest [mm]"); ax.legend(); ax.grid(alpha=0.3)
+    ax.set_xlabel("time per deflation [s]")
+    ax.set_ylabel(f"mean error vs {args.reference} [mm]")
+    ax.legend(); ax.grid(alpha=0.3)
     fig.tight_layout()
     with atomic_path(args.out.with_suffix(".png")) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
-    print(f"default choice: {choice}; wrote {args.out}")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -95,7 +95,9 @@ def _simulate_scene(args) -> int:
     if args.edge is not None:
         m = scene.membrane
         coarse = None if m.coarse_edge is None else max(m.coarse_edge, args.edge)
-        scene = dataclasses.replace(scene, membrane=dataclasses.replace(m, edge=args.edge, coarse_edge=coarse))
+        band = None if m.band_edge is None else min(m.band_edge, args.edge)
+        scene = dataclasses.replace(scene, membrane=dataclasses.replace(m, edge=args.edge, coarse_edge=coarse,
+                                                                        band_edge=band))
     if args.pressure is not None and not np.isfinite(args.pressure):
         raise UsageError("--pressure must be finite")
     out = Path(args.out or Path("out") / path.stem)

@@ -25,7 +25,7 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["Mesh", "MeshError", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates"]
+__all__ = ["Mesh", "MeshError", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates", "banded_coordinates"]
 
 
 class MeshError(ValueError):
@@ -286,3 +286,46 @@ def graded_coordinates(length: float, fine_edge: float, fine_half: float, coarse
         span0 = pos[-1] - n_fine * fine_edge
         pos[outer] = n_fine * fine_edge + (pos[outer] - n_fine * fine_edge) * (half - n_fine * fine_edge) / span0
     return np.concatenate([-pos[:0:-1], pos])
+
+
+def banded_coordinates(length: float, fine_edge: float, fine_half: float, coarse_edge: float | None,
+                       bands, band_edge: float, growth: float = 1.25) -> np.ndarray:
+    """Node coordinates on ``[-length/2, length/2]`` with fine bands, m.
+
+    The spacing is ``fine_edge`` on ``[-fine_half, fine_half]``, grows linearly
+    (by ``growth - 1`` per unit length, i.e. about ``growth`` per cell) up to
+    ``coarse_edge`` outside it (None: uniform), and is at most ``band_edge``
+    inside each interval ``(lo, hi)`` of ``bands``, growing at the same rate away
+    from it. Marched outward from 0 on each side, then the nodes beyond the last
+    fine feature are stretched to end exactly at the clamp.
+    """
+    bands = np.asarray(bands, dtype=float).reshape(-1, 2)
+    coarse = fine_edge if coarse_edge is None else coarse_edge
+    half = length / 2
+    if not (0 < band_edge and 0 < fine_edge <= coarse and 0 <= fine_half < half and growth >= 1):
+        raise MeshError(f"need 0 < band_edge, 0 < fine_edge <= coarse_edge, 0 <= fine_half < length/2, growth >= 1; "
+                        f"found {band_edge}, {fine_edge}, {coarse_edge}, {fine_half}, {growth}")
+    if bands.size and np.any(bands[:, 1] < bands[:, 0]):
+        raise MeshError(f"bands must be (lo, hi) intervals with lo <= hi, found {bands.tolist()}")
+
+    def spacing(x):
+        s = min(coarse, fine_edge + (growth - 1) * max(0.0, abs(x) - fine_half))
+        for lo, hi in bands:
+            s = min(s, band_edge + (growth - 1) * max(0.0, lo - x, x - hi))
+        return s
+
+    def side(sign):
+        pos = [0.0]
+        while pos[-1] < half:
+            pos.append(pos[-1] + spacing(sign * pos[-1]))
+        pos = np.array(pos)
+        if len(pos) > 2 and half - pos[-2] < 0.5 * (pos[-1] - pos[-2]):
+            pos = pos[:-1]
+        features = [fine_half] + [sign * b for b in bands.ravel() if 0 < sign * b < half]
+        lo = max(features)
+        lo = lo if np.any(pos > lo) and lo < pos[-1] else 0.0
+        out = pos > lo
+        pos[out] = lo + (pos[out] - lo) * (half - lo) / (pos[-1] - lo)
+        return pos
+
+    return np.concatenate([-side(-1.0)[:0:-1], side(1.0)])

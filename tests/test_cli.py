@@ -17,7 +17,7 @@ import pytest
 from flexmold_jax import cli, experiment
 from flexmold_jax.config import ConfigError
 from flexmold_jax.design import mold
-from flexmold_jax.machine.scene import MachineScene
+from flexmold_jax.machine.scene import MachineScene, MembraneConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "experiments" / "configs").glob("*.toml"))
@@ -125,11 +125,13 @@ def test_shipped_config_parses(path):
     assert isinstance(cfg.machine.scene(), MachineScene)
     m = cfg.machine.membrane
     if path.stem in ("tp1", "tp2", "tp3", "tp4", "facade") or path.stem.startswith("ablation"):
-        assert (m.edge, m.coarse_edge, m.fine_half_size) == (0.01, 0.03, 0.17)
+        d = MembraneConfig()  # the shipped configs run at the default resolution
+        assert (m.edge, m.coarse_edge, m.fine_half_size, m.band_edge) == (d.edge, d.coarse_edge, d.fine_half_size,
+                                                                          d.band_edge)
     if path.stem.startswith("tp"):
         assert cfg.panel.name == path.stem.upper()
     if path.stem == "default":
-        assert m.edge >= 0.02 and m.coarse_edge >= 0.04 and cfg.design.max_steps <= 8
+        assert m.edge >= 0.02 and m.coarse_edge >= 0.04 and m.band_edge is None and cfg.design.max_steps <= 8
     if path.stem == "ablation_no_smoothing":
         assert cfg.design.smoothing == 0
     if path.stem == "ablation_no_icp":
@@ -143,7 +145,10 @@ def test_machine_config_mirrors_machine_scene():
     assert {f.name for f in dataclasses.fields(experiment.MachineConfig)} == scene_fields
     cfg, scene = experiment.MachineConfig(), MachineScene(supports=experiment.MachineConfig().placeholder_supports())
     for name in scene_fields:
-        assert getattr(cfg, name) == getattr(scene, name), name
+        expected = getattr(cfg, name)
+        if name == "membrane":  # a scene places its bands around its own supports
+            expected = expected.with_bands(scene.supports)
+        assert expected == getattr(scene, name), name
 
 
 def test_design_options_follow_design_options_fields(tmp_path):

@@ -8,7 +8,7 @@ from flexmold_jax.machine import (DeflationError, MachineScene, MembraneConfig, 
                                   default_scene, height_at, interior_problem, load_scene, segment_distances,
                                   solve_interior, square_supports)
 
-COARSE = MembraneConfig(edge=0.02)  # 34 x 45 nodes: fast, and mirror-symmetric in z (odd node count)
+COARSE = MembraneConfig(edge=0.02, coarse_edge=None, band_edge=None)  # 34 x 45 nodes: fast, and mirror-symmetric in z (odd node count)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ from flexmold_jax.machine import (MembraneConfig, Target, deflate, default_scene
                                   render_deflation, write_deflation)
 from flexmold_jax.machine.deflate import panel_load
 
-COARSE = MembraneConfig(edge=0.02)
+COARSE = MembraneConfig(edge=0.02, coarse_edge=None, band_edge=None)
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ def _rot_x(a):
 
 def synthetic_design():
     """A MoldDesign-like namespace: a smooth bowl-shaped membrane under a posed TP1, no design loop."""
-    scene = default_scene(membrane=MembraneConfig(edge=0.04))
+    scene = default_scene(membrane=MembraneConfig(edge=0.04, coarse_edge=None, band_edge=None))
     mesh = scene.mesh
     V = np.asarray(mesh.V_rest, dtype=float)
     F = np.asarray(mesh.F)

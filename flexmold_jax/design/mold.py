@@ -78,6 +78,8 @@ class DesignOptions:
         max_steps: local-global iterations per round at most.
         rounds: design rounds; each ends with the verification re-simulation, and
             the next round starts from that re-simulated machine state.
+        keep_best: return the round whose re-simulation (verification MAE) is best,
+            not simply the last one (with ``verify``; every round stays in ``rounds``).
         optimizer: "gradient" (default): the paper's smoothed gradient descent
             (Eq. 16) with backtracking; "gauss-newton": Levenberg-Marquardt on the
             point-to-plane residuals, Jacobian from the sensitivity matrix (Eq. 15),
@@ -121,6 +123,7 @@ class DesignOptions:
 
     max_steps: int = 40
     rounds: int = 2
+    keep_best: bool = True
     optimizer: str = "gradient"
     learning_rate: float = 2e-4
     parametrization: str = "curve"
@@ -195,6 +198,8 @@ class MoldDesign:
             without a Weingarten initialisation).
         rounds: per design round, its "optimized" and "verification" metrics.
         verification_pose: (R, t) re-fitted by ICP to the re-simulated membrane, or None.
+        chosen_round: the round returned (0-based; with ``keep_best`` the one that
+            verified best, else the last).
     """
 
     curves: list
@@ -215,6 +220,7 @@ class MoldDesign:
     h0_eq7: float
     rounds: tuple = ()
     verification_pose: tuple | None = None
+    chosen_round: int = 0
 
 
 def _supports(curves, radius) -> tuple[Support, ...]:
@@ -239,7 +245,8 @@ def initial_design(panel, scene: MachineScene, options: DesignOptions | None = N
     init = dataclasses.replace(init, curves=[c + lift for c in init.curves], t=init.t + lift, h0=h0)
     posed = Target.from_panel(panel, init.R, init.t, samples=9).posed
     half = np.max(np.abs(posed[:, [0, 2]]), axis=0)
-    scene = dataclasses.replace(scene, supports=_supports(init.curves, radius),
+    supports = _supports(init.curves, radius)
+    scene = dataclasses.replace(scene, supports=supports, membrane=scene.membrane.with_bands(supports),
                                 panel_half_size=(float(half[0]), float(half[1])))
     return scene, init, fit, h0_eq7
 
@@ -608,7 +615,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         state, loop, snapshots = _restore(saved, scene0, target, opts)
     timings["forward"] = time.perf_counter() - t1
 
-    verification, vpose = None, None
+    verification, vpose, best = None, None, None
     bar = _bar(opts.progress, opts.max_steps * opts.rounds)
     while True:
         t2 = time.perf_counter()
@@ -660,6 +667,11 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         state.setdefault("rounds", []).append(dict(optimized=state["metrics"]["optimized"],
                                                    verification=state["metrics"]["verification"]))
         timings["verify"] += time.perf_counter() - t4
+        mae = state["metrics"]["verification"]["mae_mm"]
+        if best is None or not opts.keep_best or mae < best["mae"]:
+            best = dict(mae=mae, round=state["round"], curves=curves, p=float(loop.p), target=loop.target,
+                        scene=final_scene, x=loop.x.copy(), metrics=dict(state["metrics"]),
+                        verification=verification, vpose=vpose)
         if state["round"] + 1 >= opts.rounds:
             break
         # next round: continue from the machine's own state with the extracted pipes
@@ -670,10 +682,13 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         scene0 = final_scene
     bar.close()
     timings["total"] = time.perf_counter() - t0
-    return MoldDesign(curves, float(loop.p), loop.target.R, loop.target.t, final_scene, loop.x, state["metrics"],
-                      tuple(state["history"]), tuple(snapshots), timings, None, None, verification, loop.target,
-                      h_start, float("nan"), tuple(state.get("rounds", ())),
-                      vpose)
+    if best is None:  # no verification: the last round
+        best = dict(round=state["round"], curves=curves, p=float(loop.p), target=loop.target, scene=final_scene,
+                    x=loop.x, metrics=state["metrics"], verification=None, vpose=None)
+    tg = best["target"]
+    return MoldDesign(best["curves"], best["p"], tg.R, tg.t, best["scene"], best["x"], best["metrics"],
+                      tuple(state["history"]), tuple(snapshots), timings, None, None, best["verification"], tg,
+                      h_start, float("nan"), tuple(state.get("rounds", ())), best["vpose"], best["round"])
 
 
 def _optax(opts: DesignOptions):

@@ -22,7 +22,9 @@ Files
       "timings_s": {phase: seconds},
       "history": [{"step", "D_m2", "mae_mm", "boundary_mae_mm", "eta", "halvings",
                    "seconds", "pose"}],   # mae_mm of step 0 = initial["mae_mm"]
-      "weingarten": {"lam", "mu", "p", "rms_distance_m"}
+      "weingarten": {"lam", "mu", "p", "rms_distance_m"},
+      "rounds": [{"optimized": {...}, "verification": {...}}],  # every design round
+      "chosen_round": int                 # the round reported above (0-based)
     }
 
   Each metrics block is the dict of
@@ -257,6 +259,8 @@ def _metrics_json(design) -> dict:
         "history": _history(design),
         "weingarten": {"lam": _f(fit.lam), "mu": _f(fit.mu), "p": _f(fit.p),
                        "rms_distance_m": _f(fit.rms_distance)},
+        "rounds": list(getattr(design, "rounds", ()) or ()),
+        "chosen_round": int(getattr(design, "chosen_round", 0)),
     }
 
 

@@ -2,8 +2,10 @@
 
 The membrane may not come closer than R = r + h/2 to a support centerline.
 After each load step, every free vertex with distance d < R (+ tolerance) is
-projected to distance exactly R along its closest-point direction and becomes
-pinned (Dirichlet: it sticks, no slip) from then on. Distances are exact
+put on the pipe surface and becomes pinned (Dirichlet: it sticks, no slip) from
+then on: where its path over the load step first touched the pipe
+(``contact.projection = "path"``, the default), or at its radial projection
+(``"radial"``, the paper's literal step-and-project). Distances are exact
 point-segment distances to the centerline polylines, vectorised in JAX.
 """
 from __future__ import annotations
@@ -12,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["segment_distances", "project_to_pipes"]
+__all__ = ["segment_distances", "project_to_pipes", "first_touch"]
 
 
 @jax.jit
@@ -65,7 +67,26 @@ def segment_distances(X, segments, within: float | None = None):
     return d, c, s
 
 
-def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None):
+def first_touch(X_from, X_to, segments, seg_radius, iterations: int = 40):
+    """Where each path X_from -> X_to (k, 3) first reaches a pipe: (k, 3) points at distance R, m.
+
+    Paths start outside (d >= R) and end inside; the crossing parameter is found
+    by bisection on the exact distance (to ~1e-12 of the path length), and the
+    crossing point is put on the pipe surface along its closest-point direction.
+    """
+    lo, hi = np.zeros(len(X_from)), np.ones(len(X_from))
+    reach = float(seg_radius.max()) + float(np.max(np.linalg.norm(X_to - X_from, axis=1), initial=0.0))
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        d, _, s = segment_distances(X_from + mid[:, None] * (X_to - X_from), segments, within=reach)
+        inside = d < seg_radius[s]
+        hi, lo = np.where(inside, mid, hi), np.where(inside, lo, mid)
+    P = X_from + hi[:, None] * (X_to - X_from)
+    d, c, s = segment_distances(P, segments, within=reach)
+    return c + seg_radius[s][:, None] * (P - c) / np.maximum(d, 1e-300)[:, None]
+
+
+def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None):
     """Find penetrating free vertices and their projections onto the pipe surfaces.
 
     Args:
@@ -77,6 +98,11 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             whose interior passes inside a pipe (sampled at 1/4, 1/2, 3/4) makes
             its free endpoint nearer the pipe a contact too. On meshes coarser
             than the pipe this closes the contact line that the vertex test misses.
+        X_prev: optional (n, 3) positions at the start of the load step. A vertex
+            that was outside its pipe there and is inside now sticks where its
+            path first touched the pipe (:func:`first_touch`: no slip from the
+            moment of contact), instead of at its radial projection, whose error
+            grows with the penetration depth.
 
     Returns:
         (hit (n,) bool, projected (n, 3) positions for the hits, segment id (n,),
@@ -103,4 +129,12 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             np.maximum.at(depth, pick[inside], (seg_radius[se] - de)[inside])
     direction = (X - c) / np.maximum(d, 1e-300)[:, None]
     projected = np.where(hit[:, None], c + R[:, None] * direction, X)
+    if X_prev is not None:
+        X_prev = np.asarray(X_prev, dtype=np.float64).reshape(-1, 3)
+        inside = np.nonzero(hit & (d < R))[0]
+        d0, _, s0 = segment_distances(X_prev[inside], segments, within=reach)
+        crossed = inside[d0 >= seg_radius[s0]]
+        if crossed.size:
+            projected[crossed] = first_touch(X_prev[crossed], X[crossed], segments, seg_radius)
+            _, _, s[crossed] = segment_distances(projected[crossed], segments, within=reach)
     return hit, projected, s, np.where(free, depth, -np.inf)

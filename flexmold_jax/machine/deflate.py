@@ -169,21 +169,23 @@ class MachineRun:
         hit, proj, seg, depth = self.project(np.asarray(sol.x))
         return sol, float(depth.max(initial=-np.inf))
 
-    def project(self, X):
+    def project(self, X, X_prev=None):
         c = self.scene.contact
         return project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius, c.tolerance,
-                                self.mesh.edges if c.test == "edge" else None)
+                                self.mesh.edges if c.test == "edge" else None,
+                                X_prev if c.projection == "path" else None)
 
-    def project_and_pin(self, sol, p, step_index, polish: bool = True) -> Solution:
+    def project_and_pin(self, sol, p, step_index, polish: bool = True, x_prev=None) -> Solution:
         """Project and pin penetrating vertices and re-solve until none penetrates.
 
         ``polish``: resolve the settled state to the scene's full tolerance (the
         final state); intermediate load steps keep the loose tolerance.
+        ``x_prev``: (n, 3) state at the start of the load step (for ``contact.projection = "path"``).
         """
         polished = not polish
         for _ in range(self.scene.contact.max_rounds):
             X = np.asarray(sol.x).copy()
-            hit, proj, seg, _ = self.project(X)
+            hit, proj, seg, _ = self.project(X, x_prev)
             if not hit.any():
                 if polished:
                     return sol
@@ -221,7 +223,8 @@ class MachineRun:
             n_before = len(self.events)
             saved = self.pinned.copy(), self.curve.copy()
             try:
-                new = self.project_and_pin(trial, p_next, len(self.steps), polish=p_next <= p_to + 1e-9)
+                new = self.project_and_pin(trial, p_next, len(self.steps), polish=p_next <= p_to + 1e-9,
+                                           x_prev=np.asarray(sol.x))
             except DeflationError:
                 if step <= sched.min_step * (1 + 1e-9):
                     raise
@@ -322,7 +325,7 @@ def _sensor_descent(run: MachineRun, sol, p_inf, sensor: Sensor):
         trial, _ = run.step_to(prev["sol"].x, mid, len(run.steps))
         if trial is None:
             raise DeflationError(f"Newton failed at {mid:g} Pa during the sensor search")
-        trial = run.project_and_pin(trial, mid, len(run.steps))
+        trial = run.project_and_pin(trial, mid, len(run.steps), x_prev=np.asarray(prev["sol"].x))
         best, p, h_mid = trial, mid, h_of(trial)
         if h_mid > sensor.height:
             hi, h_hi = mid, h_mid

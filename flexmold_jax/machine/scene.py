@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 
 from ..material import Material
-from ..mesh import Mesh, graded_coordinates, grid
+from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid
 
 __all__ = ["MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig", "MachineScene",
            "load_scene", "default_scene", "square_supports"]
@@ -49,28 +49,83 @@ def _require(ok: bool, message: str):
 class MembraneConfig:
     """Membrane size and mesh.
 
+    The defaults (10 mm in the centre, 30 mm toward the clamp, 2 mm across the
+    boards: 8265 vertices on the default scene) come from the resolution study
+    (``docs/machine.md``): the cheapest run within 0.05 mm (mean; 0.024 mm) of
+    the finest (1.5 mm across the boards).
+
     Attributes:
         width, depth: clamp frame inner size along x and z, m (paper: 0.66 x 0.88).
         edge: mesh edge length, m (in the fine region when graded).
-        coarse_edge: edge length toward the clamp, m; None for a uniform mesh.
+        coarse_edge: edge length toward the clamp, m (raised to ``edge`` when smaller);
+            None for a uniform mesh.
         fine_half_size: half-size of the square fine region around the centre, m.
         pattern: triangulation pattern, "alternating" (symmetric) or "regular".
+        band_edge: grid spacing across the support boards, m (None or 0: no bands;
+            a value not below ``edge`` means no bands either).
+            The membrane wraps the 6.5 mm bullnose over a few millimetres, and
+            under no-slip contact *where* material sticks sets the pre-stretch of
+            the whole panel region: a mesh that is coarse across the boards moves
+            the panel by millimetres (``docs/machine.md``, resolution study).
+            Bands refine the tensor grid only across each board (x-lines for a
+            board running along z, and vice versa).
+        band_half_width: how far each band reaches beyond its board's centerline, m
+            (covers the contact arc, about 2R, plus what a design moves the board).
+        band_x, band_z: the bands as (lo, hi) intervals of x, resp. z, m. Left
+            empty, a scene fills them in from its supports when it is created
+            (and keeps them when only the supports are replaced, so a design's
+            mesh stays fixed while its boards move).
     """
 
     width: float = 0.66
     depth: float = 0.88
     edge: float = 0.01
-    coarse_edge: float | None = None
+    coarse_edge: float | None = 0.03
     fine_half_size: float = 0.17
     pattern: Literal["regular", "alternating"] = "alternating"
+    band_edge: float | None = 0.002
+    band_half_width: float = 0.015
+    band_x: tuple[tuple[float, float], ...] = ()
+    band_z: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
+        if self.band_edge == 0:  # TOML has no null: band_edge = 0 switches the bands off
+            object.__setattr__(self, "band_edge", None)
+        _require(self.band_edge is None or self.band_edge > 0,
+                 f"membrane.band_edge must be 0 (no bands) or positive, found {self.band_edge}")
+        _require(self.coarse_edge is None or self.coarse_edge > 0,
+                 f"membrane.coarse_edge must be positive, found {self.coarse_edge}")
+        # the defaults (30 mm coarse, 2 mm bands) must not make a coarser or finer edge invalid
+        if self.coarse_edge is not None and self.coarse_edge < self.edge:
+            object.__setattr__(self, "coarse_edge", self.edge)
+        if self.band_edge is not None and self.band_edge >= self.edge:
+            object.__setattr__(self, "band_edge", None)
+        _require(self.band_half_width > 0, f"membrane.band_half_width must be positive, found {self.band_half_width}")
+        for name in ("band_x", "band_z"):
+            _require(all(len(b) == 2 and b[0] <= b[1] for b in getattr(self, name)),
+                     f"membrane.{name} must hold (lo, hi) intervals, found {getattr(self, name)}")
         _require(self.width > 0 and self.depth > 0, f"membrane size must be positive, found {self.width} x {self.depth}")
         _require(0 < self.edge <= min(self.width, self.depth) / 4, f"membrane.edge must be in (0, size/4], found {self.edge}")
-        _require(self.coarse_edge is None or self.coarse_edge >= self.edge,
-                 f"membrane.coarse_edge must be >= edge, found {self.coarse_edge}")
         _require(0 < self.fine_half_size < min(self.width, self.depth) / 2,
                  f"membrane.fine_half_size must be in (0, size/2), found {self.fine_half_size}")
+
+    def with_bands(self, supports) -> "MembraneConfig":
+        """This config with ``band_x`` / ``band_z`` placed around ``supports`` (no-op without ``band_edge``).
+
+        A board whose centerline spans less in x than in z runs along z and gets
+        an x-band ``[min x - w, max x + w]``, and vice versa (w = band_half_width).
+        """
+        if self.band_edge is None:
+            return self
+        bx, bz = [], []
+        for sup in supports:
+            P, w = sup.array, self.band_half_width
+            if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]):
+                bx.append((float(P[:, 0].min() - w), float(P[:, 0].max() + w)))
+            else:
+                bz.append((float(P[:, 2].min() - w), float(P[:, 2].max() + w)))
+        from dataclasses import replace
+        return replace(self, band_x=tuple(bx), band_z=tuple(bz))
 
 
 @dataclass(frozen=True)
@@ -121,7 +176,9 @@ class Schedule:
         step: initial deflation step, Pa.
         min_step: smallest step the adaptive halving may take, Pa.
         max_penetration: a step that pushes a free vertex deeper than this into
-            a pipe is retried at half the step, m.
+            a pipe is retried at half the step, m. The default 0.3 mm is converged
+            on the default scene: 0.1 mm moved the panel centre by 0.008 mm, while
+            1.5 mm moved it by 0.26 mm (``docs/machine.md``).
         adaptive: halve/grow steps (False: fixed steps of ``step``).
     """
 
@@ -130,7 +187,7 @@ class Schedule:
     clearance: float = 0.002
     step: float = 200.0
     min_step: float = 2.0
-    max_penetration: float = 0.0015
+    max_penetration: float = 0.0003
     adaptive: bool = True
 
     def __post_init__(self):
@@ -152,6 +209,13 @@ class ContactConfig:
             can then slip between vertices through the pipe).
         tolerance: widens the test to d < R + tolerance, m.
         max_rounds: projection and re-solve rounds per load step.
+        projection: where a penetrating vertex sticks: "path" (default) where its
+            path over the load step first reached the pipe (the material point
+            that touched first, as no slip means), or "radial": its closest point
+            on the pipe now (the paper's literal step-and-project; its error grows
+            with the penetration depth, so results then depend on
+            ``schedule.max_penetration``: 1.5 mm against 0.3 mm moved the default
+            scene's panel by 0.6 mm).
         loose_tol: Newton tolerance of the intermediate states (before contact has
             settled and before the final pressure), N; a residual f moves the
             membrane by about f / (E h) ~ 3e-8 m at 1e-4 N, far below what
@@ -159,6 +223,7 @@ class ContactConfig:
     """
 
     test: Literal["edge", "vertex"] = "edge"
+    projection: Literal["path", "radial"] = "path"
     tolerance: float = 0.0
     max_rounds: int = 60
     loose_tol: float = 1e-4
@@ -201,6 +266,9 @@ class MachineScene:
 
     def __post_init__(self):
         _require(len(self.supports) >= 1, "a scene needs at least one support")
+        m = self.membrane
+        if m.band_edge is not None and not m.band_x and not m.band_z:
+            object.__setattr__(self, "membrane", m.with_bands(self.supports))
         _require(np.isfinite(self.pressure) and np.isfinite(self.gravity), "pressure and gravity must be finite")
         _require(self.gravity >= 0 and self.panel_weight >= 0 and self.box_depth > 0, "gravity, panel_weight >= 0; box_depth > 0")
         _require(self.tol > 0, f"tol must be positive, found {self.tol}")
@@ -227,7 +295,10 @@ class MachineScene:
     def mesh(self) -> Mesh:
         """The membrane mesh (uniform or graded; boundary = clamp)."""
         m = self.membrane
-        if m.coarse_edge is None or m.coarse_edge == m.edge:
+        if m.band_edge is not None:
+            xs = banded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge, m.band_x, m.band_edge)
+            zs = banded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge, m.band_z, m.band_edge)
+        elif m.coarse_edge is None or m.coarse_edge == m.edge:
             nx = max(2, int(round(m.width / m.edge)) + 1)
             nz = max(2, int(round(m.depth / m.edge)) + 1)
             xs, zs = np.linspace(-m.width / 2, m.width / 2, nx), np.linspace(-m.depth / 2, m.depth / 2, nz)

@@ -124,6 +124,18 @@ def _free_hessian(x, params, topo, scatter, sel, terms, project, nnz):
     return _take(_hessian_values(x, params, topo, scatter, terms, project, nnz), sel)
 
 
+@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
+def _dirichlet_hessian(x, params, topo, scatter, sel, keep, diag, unit, terms, project, nnz):
+    """System values with pinned rows: off-diagonals of pinned DOFs zeroed (``keep``), their diagonal
+    (``unit`` (n_sys,) mask over the ``diag`` slots) set to the mean |free diagonal|. Fixed shapes:
+    a new pinned set recompiles nothing."""
+    Ax = jnp.where(keep, _hessian_values(x, params, topo, scatter, terms, project, nnz)[sel], 0.0)
+    d = jnp.abs(Ax[diag])
+    n_free = jnp.sum(~unit)
+    scale = jnp.where(n_free > 0, jnp.sum(jnp.where(unit, 0.0, d)) / jnp.maximum(n_free, 1), 1.0)
+    return Ax.at[diag].set(jnp.where(unit, scale, Ax[diag])), scale
+
+
 def _system(mesh: Mesh, pattern: HessianPattern, bending: bool):
     """The upper-triangle system over every DOF that appears in the pattern, memoised on the mesh.
 
@@ -161,9 +173,9 @@ class _Problem:
         free_sys = ~np.asarray(pinned_dofs)[self.sys.free]
         self.free_pos = np.nonzero(free_sys)[0]
         self.free = self.sys.free[self.free_pos]  # free DOFs (a DOF in no element has no force)
-        self.keep = free_sys[self.sys.Ai] & free_sys[self.sys.Aj]
-        self.free_diag = self.sys.diag[self.free_pos]
-        self.unit = self.sys.diag[~free_sys]
+        self.keep = jnp.asarray(free_sys[self.sys.Ai] & free_sys[self.sys.Aj])
+        self.diag = jnp.asarray(self.sys.diag)
+        self.unit = jnp.asarray(~free_sys)
         self.opts = opts
         self.bar = None
         self.skip_exact = False  # the last exact Hessian was indefinite: go straight to the projected one
@@ -181,13 +193,14 @@ class _Problem:
         return float(E), gf, r
 
     def hessian(self, x, params, project):
-        """Values (nnz_sys,) of the system matrix: free block exact, pinned rows identity-scaled."""
+        """(values (nnz_sys,) of the system matrix on the device, mean |free diagonal|): the free block
+        exact (or projected), pinned rows identity-scaled."""
         t0 = time.perf_counter()
-        Ax = _free_hessian(x, params, self.topo, self.scatter, self.sel, self.terms, project, self.pattern.nnz)
-        Ax = np.where(self.keep, np.asarray(Ax), 0.0)
-        Ax[self.unit] = float(np.mean(np.abs(Ax[self.free_diag]))) if self.free_diag.size else 1.0
+        Ax, scale = _dirichlet_hessian(x, params, self.topo, self.scatter, self.sel, self.keep, self.diag, self.unit,
+                                       self.terms, project, self.pattern.nnz)
+        Ax.block_until_ready()
         self.t["hessian"] += time.perf_counter() - t0
-        return Ax
+        return Ax, float(scale)
 
     def _embed(self, b):
         out = np.zeros(self.sys.free.size)
@@ -206,7 +219,7 @@ class _Problem:
         """A descent direction d (free DOFs) for the current iterate."""
         descent = lambda d: bool(np.all(np.isfinite(d))) and float(d @ gf) < 0
         project = self.opts.hessian == "projected" or self.skip_exact
-        Ax = self.hessian(x, params, project)
+        Ax, scale = self.hessian(x, params, project)
         try:
             d = self._solve(Ax, -gf)
             if descent(d):
@@ -219,11 +232,9 @@ class _Problem:
                 raise _IndefiniteStep
             self.skip_exact = True
             self.stats["projected"] += 1
-            Ax = self.hessian(x, params, True)
-        scale = float(np.mean(np.abs(Ax[self.free_diag]))) if self.free_diag.size else 1.0
+            Ax, scale = self.hessian(x, params, True)
         for tau in (0.0, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
-            A = Ax.copy()
-            A[self.sys.diag] += tau * scale
+            A = Ax.at[self.diag].add(jnp.where(self.unit, 0.0, tau * scale))
             self.stats["shifted"] += tau > 0
             try:
                 d = self._solve(A, -gf)
@@ -236,24 +247,27 @@ class _Problem:
         return d if descent(d) else -gf
 
     def line_search(self, x, params, E, gf, d):
-        """Backtracking Armijo; returns (x_new, alpha) or (None, 0) on failure."""
-        t0 = time.perf_counter()
+        """Backtracking Armijo; returns (x_new, alpha, (E, free gradient, residual) at x_new) or
+        (None, 0, None) on failure. Each trial evaluates energy and gradient together, so the
+        accepted point's gradient (the next iteration's) costs no extra pass."""
+        t0, t_eg = time.perf_counter(), self.t["energy_grad"]
         slope = float(gf @ d)
         alpha = 1.0
         try:
             for _ in range(40):
                 x_new = x.copy()
                 x_new[self.free] += alpha * d
-                E_new = float(_energy(x_new, params, self.topo, self.terms))
+                at_new = self.value_grad(x_new, params)
+                E_new = at_new[0]
                 if np.isfinite(E_new) and (E_new <= E + self.opts.armijo * alpha * slope
                                            or abs(slope) < 1e-13 * max(abs(E), 1e-300)):
                     # (the second test: near round-off the energy decrease is
                     # unresolvable, and the full Newton step is the right one)
-                    return x_new, alpha
+                    return x_new, alpha, at_new
                 alpha *= 0.5
-            return None, 0.0
-        finally:
-            self.t["line_search"] += time.perf_counter() - t0
+            return None, 0.0, None
+        finally:  # (the energy and gradient evaluations count under energy_grad)
+            self.t["line_search"] += time.perf_counter() - t0 - (self.t["energy_grad"] - t_eg)
 
 
 def _load_schedule(ramp):
@@ -322,10 +336,10 @@ def _newton(prob: _Problem, x, params, history):
             d = prob.newton_step(x, params, gf)
         except _IndefiniteStep:
             return x, Status.INDEFINITE, E, r, k + 1
-        x_new, alpha = prob.line_search(x, params, E, gf, d)
+        x_new, alpha, at_new = prob.line_search(x, params, E, gf, d)
         if x_new is None:
             return x, Status.LINE_SEARCH_FAILED, E, r, k + 1
-        E_new, gf_new, r_new = prob.value_grad(x_new, params)
+        E_new, gf_new, r_new = at_new
         if not (np.isfinite(E_new) and np.isfinite(r_new)):
             return x, Status.NONFINITE, E, r, k + 1
         x, E, gf, r = x_new, E_new, gf_new, r_new

@@ -1,0 +1,67 @@
+"""Contact geometry: first-touch projection (no slip from the moment of contact) and support bands."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flexmold_jax.machine import MembraneConfig, default_scene, project_to_pipes, segment_distances
+from flexmold_jax.machine.contact import first_touch
+from flexmold_jax.mesh import MeshError, banded_coordinates
+
+R = 0.0065
+PIPE = np.array([[[0.0, 0.0, -0.1], [0.0, 0.0, 0.1]]])  # a straight pipe along z through the origin
+
+
+def test_first_touch_is_where_a_straight_path_meets_the_pipe():
+    # path P(t) = A + t (B - A) in the x-y plane; |P(t)| = R solved in closed form
+    A, B = np.array([[0.012, 0.010, 0.03]]), np.array([[0.0, 0.004, 0.03]])
+    u, v = A[0, :2], B[0, :2] - A[0, :2]
+    a, b, c = v @ v, 2 * u @ v, u @ u - R**2
+    t = (-b - np.sqrt(b * b - 4 * a * c)) / (2 * a)
+    expected = A[0] + t * (B[0] - A[0])
+    got = first_touch(A, B, PIPE, np.array([R]))[0]
+    assert np.linalg.norm(got - expected) < 1e-10
+    assert abs(np.hypot(got[0], got[1]) - R) < 1e-12
+
+
+def test_projection_uses_the_path_only_for_vertices_that_crossed_during_the_step():
+    X = np.array([[0.0, 0.005, 0.0], [0.003, 0.004, 0.02], [0.0, 0.02, 0.0]])  # two inside, one outside
+    X_prev = np.array([[0.01, 0.01, 0.0], [0.003, 0.0045, 0.02], [0.0, 0.03, 0.0]])  # the second was inside already
+    free = np.ones(3, bool)
+    hit, radial, _, depth = project_to_pipes(X, free, PIPE, np.array([R]))
+    hit2, path, _, depth2 = project_to_pipes(X, free, PIPE, np.array([R]), X_prev=X_prev)
+    assert hit.tolist() == hit2.tolist() == [True, True, False] and np.array_equal(depth, depth2)
+    assert np.allclose(path[1], radial[1]) and np.array_equal(path[2], X[2])
+    assert np.linalg.norm(path[0] - first_touch(X_prev[:1], X[:1], PIPE, np.array([R]))[0]) < 1e-12
+    assert np.linalg.norm(path[0] - radial[0]) > 1e-3  # an oblique approach sticks well before the radial point
+    d, _, _ = segment_distances(path[hit2], PIPE)
+    assert np.allclose(d, R, atol=1e-12)
+
+
+def test_banded_coordinates_resolve_the_bands_and_end_at_the_clamp():
+    bands = [(0.11, 0.15), (-0.15, -0.11)]
+    x = banded_coordinates(0.66, 0.02, 0.17, 0.03, bands, 0.002)
+    h = np.diff(x)
+    assert x[0] == -0.33 and x[-1] == 0.33 and np.all(h > 0) and np.allclose(x, -x[::-1])
+    mid = 0.5 * (x[1:] + x[:-1])
+    in_band = np.any([(mid > lo) & (mid < hi) for lo, hi in bands], axis=0)
+    assert in_band.sum() >= 2 * 0.04 / 0.002 - 2 and h[in_band].max() <= 0.002 + 1e-12
+    assert h.max() <= 0.03 * 1.1 and max(np.max(h[1:] / h[:-1]), np.max(h[:-1] / h[1:])) <= 1 / 0.75 + 1e-9  # growth 1.25
+    with pytest.raises(MeshError, match="lo <= hi"):
+        banded_coordinates(0.66, 0.02, 0.17, 0.03, [(0.15, 0.11)], 0.002)
+
+
+def test_scene_bands_follow_the_supports_and_survive_support_moves():
+    sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, band_edge=0.002, band_half_width=0.02))
+    for bands in (sc.membrane.band_x, sc.membrane.band_z):
+        assert np.allclose(sorted(bands), [(-0.15, -0.11), (0.11, 0.15)])
+    xs = np.unique(np.round(sc.mesh.V_rest[:, 0], 12))
+    near = xs[np.abs(xs - 0.13) < 0.02]
+    assert np.diff(near).max() <= 0.002 + 1e-12
+    moved = tuple(dataclasses.replace(s, points=tuple(map(tuple, s.array + [0.002, 0.0, 0.0]))) for s in sc.supports)
+    sc2 = dataclasses.replace(sc, supports=moved)
+    assert np.array_equal(sc2.mesh.V_rest, sc.mesh.V_rest)  # a design's boards move, its mesh stays
+    with pytest.raises(ValueError, match="band_edge"):
+        MembraneConfig(edge=0.01, band_edge=-0.002)
+    assert MembraneConfig(edge=0.01, band_edge=0).band_edge is None  # TOML's way to switch bands off
+    assert MembraneConfig(edge=0.04).coarse_edge == 0.04  # the default coarse edge never undercuts edge
