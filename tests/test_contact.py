@@ -19,7 +19,7 @@ def test_first_touch_is_where_a_straight_path_meets_the_pipe():
     a, b, c = v @ v, 2 * u @ v, u @ u - R**2
     t = (-b - np.sqrt(b * b - 4 * a * c)) / (2 * a)
     expected = A[0] + t * (B[0] - A[0])
-    got = first_touch(A, B, PIPE, np.array([R]))[0]
+    got = first_touch(A, B, PIPE, np.array([R]))[0][0]
     assert np.linalg.norm(got - expected) < 1e-10
     assert abs(np.hypot(got[0], got[1]) - R) < 1e-12
 
@@ -32,7 +32,7 @@ def test_projection_uses_the_path_only_for_vertices_that_crossed_during_the_step
     hit2, path, _, depth2 = project_to_pipes(X, free, PIPE, np.array([R]), X_prev=X_prev)
     assert hit.tolist() == hit2.tolist() == [True, True, False] and np.array_equal(depth, depth2)
     assert np.allclose(path[1], radial[1]) and np.array_equal(path[2], X[2])
-    assert np.linalg.norm(path[0] - first_touch(X_prev[:1], X[:1], PIPE, np.array([R]))[0]) < 1e-12
+    assert np.linalg.norm(path[0] - first_touch(X_prev[:1], X[:1], PIPE, np.array([R]))[0][0]) < 1e-12
     assert np.linalg.norm(path[0] - radial[0]) > 1e-3  # an oblique approach sticks well before the radial point
     d, _, _ = segment_distances(path[hit2], PIPE)
     assert np.allclose(d, R, atol=1e-12)

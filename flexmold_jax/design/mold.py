@@ -616,6 +616,11 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     timings["forward"] = time.perf_counter() - t1
 
     verification, vpose, best = None, None, None
+
+    def outcome():  # what MoldDesign reports of the current round (copied: later rounds move on)
+        return dict(round=state["round"], curves=curves, p=float(loop.p), target=loop.target, scene=final_scene,
+                    x=loop.x.copy(), metrics=dict(state["metrics"]), verification=verification, vpose=vpose)
+
     bar = _bar(opts.progress, opts.max_steps * opts.rounds)
     while True:
         t2 = time.perf_counter()
@@ -669,9 +674,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         timings["verify"] += time.perf_counter() - t4
         mae = state["metrics"]["verification"]["mae_mm"]
         if best is None or not opts.keep_best or mae < best["mae"]:
-            best = dict(mae=mae, round=state["round"], curves=curves, p=float(loop.p), target=loop.target,
-                        scene=final_scene, x=loop.x.copy(), metrics=dict(state["metrics"]),
-                        verification=verification, vpose=vpose)
+            best = dict(mae=mae, **outcome())
         if state["round"] + 1 >= opts.rounds:
             break
         # next round: continue from the machine's own state with the extracted pipes
@@ -683,8 +686,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     bar.close()
     timings["total"] = time.perf_counter() - t0
     if best is None:  # no verification: the last round
-        best = dict(round=state["round"], curves=curves, p=float(loop.p), target=loop.target, scene=final_scene,
-                    x=loop.x, metrics=state["metrics"], verification=None, vpose=None)
+        best = outcome()
     tg = best["target"]
     return MoldDesign(best["curves"], best["p"], tg.R, tg.t, best["scene"], best["x"], best["metrics"],
                       tuple(state["history"]), tuple(snapshots), timings, None, None, best["verification"], tg,

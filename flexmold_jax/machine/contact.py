@@ -68,11 +68,12 @@ def segment_distances(X, segments, within: float | None = None):
 
 
 def first_touch(X_from, X_to, segments, seg_radius, iterations: int = 40):
-    """Where each path X_from -> X_to (k, 3) first reaches a pipe: (k, 3) points at distance R, m.
+    """Where each path X_from -> X_to (k, 3) first reaches a pipe.
 
     Paths start outside (d >= R) and end inside; the crossing parameter is found
     by bisection on the exact distance (to ~1e-12 of the path length), and the
     crossing point is put on the pipe surface along its closest-point direction.
+    Returns ((k, 3) points at distance R, m; (k,) segment id of each).
     """
     lo, hi = np.zeros(len(X_from)), np.ones(len(X_from))
     reach = float(seg_radius.max()) + float(np.max(np.linalg.norm(X_to - X_from, axis=1), initial=0.0))
@@ -83,7 +84,7 @@ def first_touch(X_from, X_to, segments, seg_radius, iterations: int = 40):
         hi, lo = np.where(inside, mid, hi), np.where(inside, lo, mid)
     P = X_from + hi[:, None] * (X_to - X_from)
     d, c, s = segment_distances(P, segments, within=reach)
-    return c + seg_radius[s][:, None] * (P - c) / np.maximum(d, 1e-300)[:, None]
+    return c + seg_radius[s][:, None] * (P - c) / np.maximum(d, 1e-300)[:, None], s
 
 
 def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None):
@@ -135,6 +136,5 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
         d0, _, s0 = segment_distances(X_prev[inside], segments, within=reach)
         crossed = inside[d0 >= seg_radius[s0]]
         if crossed.size:
-            projected[crossed] = first_touch(X_prev[crossed], X[crossed], segments, seg_radius)
-            _, _, s[crossed] = segment_distances(projected[crossed], segments, within=reach)
+            projected[crossed], s[crossed] = first_touch(X_prev[crossed], X[crossed], segments, seg_radius)
     return hit, projected, s, np.where(free, depth, -np.inf)

@@ -27,7 +27,7 @@ Choices where the paper is ambiguous (each a config option):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Literal
 
@@ -124,7 +124,6 @@ class MembraneConfig:
                 bx.append((float(P[:, 0].min() - w), float(P[:, 0].max() + w)))
             else:
                 bz.append((float(P[:, 2].min() - w), float(P[:, 2].max() + w)))
-        from dataclasses import replace
         return replace(self, band_x=tuple(bx), band_z=tuple(bz))
 
 
