@@ -14,6 +14,7 @@ to JSON (default benchmarks/results/forward.json). Times are medians of repeats.
 from __future__ import annotations
 
 import argparse
+import sys
 import os
 import time
 from pathlib import Path
@@ -120,6 +121,9 @@ def main():
               f"hessian {r['hessian_assembly_s']*1e3:.1f} ms, factor {r['factorization_s']*1e3:.1f} ms, "
               f"solve {r['back_substitution_s']*1e3:.1f} ms, {r['newton_iterations']} it, total {r['total_solve_s']:.2f} s, "
               f"iteration/factorization {r['newton_iteration_over_factorization']:.2f}")
+    if not args.reference_dir.is_dir():
+        print(f"no LibShell reference data at {args.reference_dir} (set FLEXMOLD_REFERENCE_DIR or "
+              "--reference-dir): the comparison with LibShell is skipped", file=sys.stderr)
     refs = bench_reference(args.reference_dir) if args.reference_dir.is_dir() else []
     write_json(args.out, dict(machine=dict(cpus=os.cpu_count(), jax=jax.__version__, sparsax=sparsax.__version__),
                               sheets=sheets, reference=refs))

@@ -1,9 +1,11 @@
 """Run time against error for the default machine scene (issue: choose the default resolution).
 
-    python benchmarks/resolution.py [--runs EDGE[:BAND[:STEP[:PEN[:PROJ[:PATTERN]]]]] ...] [--reference SPEC] [--coarse 0.03]
+    python benchmarks/resolution.py [--runs EDGE[:BAND[:STEP[:PEN[:PROJ[:PATTERN]]]]] ...] [--reference SPEC]
+                                    [--coarse 0.03] [--corner-gap 0]
 
 Each run deflates the default scene (four gently curved supports around a
-205 x 205 mm panel region, p = -1000 Pa) on a graded mesh: EDGE (m) in the
+205 x 205 mm panel region, meeting at the corners unless ``--corner-gap`` says
+otherwise, p = -1000 Pa) on a graded mesh: EDGE (m) in the
 centre, growing to ``--coarse`` toward the clamp, and, with BAND (m), bands of
 that spacing across each support board (``membrane.band_edge``; "-" for none);
 STEP (Pa), PEN (m), PROJ ("path" or "radial") and PATTERN ("alternating" or
@@ -25,13 +27,13 @@ from types import SimpleNamespace
 import numpy as np
 
 from flexmold_jax.design.objective import closest_points
-from flexmold_jax.machine import ContactConfig, MembraneConfig, Schedule, deflate, default_scene
+from flexmold_jax.machine import ContactConfig, MembraneConfig, Schedule, deflate, default_scene, square_supports
 from flexmold_jax.output import atomic_path, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_RUNS = ["0.02:-", "0.015:-", "0.01:-", "0.0075:-", "0.02:0.003", "0.02:0.002", "0.015:0.002", "0.01:0.002",
-                "0.02:0.0015", "0.02:0.002:50", "0.02:0.002:200:0.0003"]
-REFERENCE = "0.01:0.0015:50:0.0003"
+DEFAULT_RUNS = ["0.02:-", "0.01:-", "0.02:0.003", "0.02:0.002", "0.02:0.0015", "0.015:0.002", "0.01:0.002",
+                "0.02:0.002::0.0015", "0.02:0.002::0.0015:radial", "0.02:0.002::0.0001"]
+REFERENCE = "0.01:0.0015"
 
 
 def parse(spec: str, coarse: float):
@@ -43,17 +45,17 @@ def parse(spec: str, coarse: float):
                 coarse=max(coarse, float(parts[0])))
 
 
-def run(spec: str, coarse: float, cache: Path):
+def run(spec: str, coarse: float, cache: Path, corner_gap: float = 0.0):
     """Deflate one configuration; cached (npz)."""
     c = parse(spec, coarse)
-    scene = default_scene(membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
+    scene = default_scene(supports=square_supports(corner_gap=corner_gap), membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
                                                   pattern=c["pattern"]),
                           schedule=Schedule(step=c["step"], max_penetration=c["max_penetration"]),
                           contact=ContactConfig(projection=c["projection"]))
     band = "none" if c["band_edge"] is None else f"{c['band_edge']:g}w{scene.membrane.band_half_width:g}"
     path = cache / (f"run_{c['edge']:g}_{band}_{c['step']:g}_{c['max_penetration']:g}_"
                     f"{c['projection']}{'' if c['pattern'] == 'alternating' else '_' + c['pattern']}"
-                    f"_coarse_{c['coarse']:g}.npz")
+                    f"_coarse_{c['coarse']:g}_gap{corner_gap:g}.npz")
     if path.exists():
         z = np.load(path)
         return scene, SimpleNamespace(x=z["x"], steps=range(int(z["steps"])), contact=z["contact"]), float(z["time"])
@@ -70,14 +72,15 @@ def main():
     ap.add_argument("--runs", nargs="*", default=DEFAULT_RUNS, help="EDGE[:BAND[:STEP[:PEN]]] per run")
     ap.add_argument("--reference", default=REFERENCE, help="the run the others are compared with")
     ap.add_argument("--coarse", type=float, default=0.03, help="edge length toward the clamp, m")
+    ap.add_argument("--corner-gap", type=float, default=0.0, help="how far the boards stop short of the corners, m")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "resolution.json")
     args = ap.parse_args()
     cache = args.out.parent / "resolution_runs"
-    sc_ref, ref, t_ref = run(args.reference, args.coarse, cache)
+    sc_ref, ref, t_ref = run(args.reference, args.coarse, cache, args.corner_gap)
     print(f"reference {args.reference}: {sc_ref.mesh.n_vertices} vertices, {t_ref:.1f} s")
     rows = []
     for spec in args.runs:
-        scene, res, t = run(spec, args.coarse, cache)
+        scene, res, t = run(spec, args.coarse, cache, args.corner_gap)
         pts = res.x[scene.panel_mask()]
         corr = closest_points(ref.x, sc_ref.mesh.F, pts)
         proj = np.einsum("ij,ijk->ik", np.asarray(corr.bary), ref.x[sc_ref.mesh.F[np.asarray(corr.face)]])
@@ -92,7 +95,7 @@ def main():
     centre = int(np.argmin(np.linalg.norm(sc_ref.mesh.V_rest[:, [0, 2]], axis=1)))
     reference = dict(run=args.reference, **parse(args.reference, args.coarse), n_vertices=sc_ref.mesh.n_vertices,
                      time_s=t_ref, centre_height_mm=float(ref.x[centre, 1] * 1e3))
-    write_json(args.out, dict(coarse_edge_m=args.coarse, reference=reference, runs=rows))
+    write_json(args.out, dict(coarse_edge_m=args.coarse, corner_gap_m=args.corner_gap, reference=reference, runs=rows))
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

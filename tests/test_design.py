@@ -22,12 +22,16 @@ import pytest
 
 from flexmold_jax.design.icp import rotation_exp
 from flexmold_jax.design.mold import DesignOptions, optimize_supports
-from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene
+from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
 
 
 @pytest.fixture(scope="module")
 def reachable():
-    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=None))
+    # boards 15 mm short of the corners: each moves on its own (with the closed frame the boards
+    # drift along the near-null direction below until neighbours cross, and the re-simulation
+    # rejects the scene)
+    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
+                          supports=square_supports(corner_gap=0.015))
     truth = deflate(scene)
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
     R_true, t_true = rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0])

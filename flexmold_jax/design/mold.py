@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import jax
@@ -97,6 +98,16 @@ class DesignOptions:
             cross-section (what moving a board does to membrane stuck on it);
             "vertex": the paper's free per-vertex update of Eq. 16, curves fitted
             afterwards (:func:`~flexmold_jax.design.curves.extract_curve`).
+        contact_motion: how the membrane stuck on a board follows a design change.
+            "rigid" (default): each design vertex moves with its pipe's cross-section
+            (the material points translate with the board); "normal": it moves only
+            along its own pipe normal, by the normal component of its board's
+            displacement, so it stays on the moved pipe without sliding over it.
+            Neither predicts the machine well (docs/design.md): on the default
+            scene a board moved 1 mm outward lowers the panel by 0.27 mm in a full
+            re-deflation, where "rigid" predicts +0.44 mm and "normal" -0.11 mm; a
+            board raised 1 mm lifts it by 0.29 mm, where "rigid" predicts 0.27 mm
+            and "normal" 0.24 mm.
         curve_directions: in curve mode, "plane" (default): both directions normal
             to the centerline; "normal": only the mean pipe normal of each node's
             contact band (toward the membrane), one DOF per node. On the reachable
@@ -127,6 +138,7 @@ class DesignOptions:
     optimizer: str = "gradient"
     learning_rate: float = 2e-4
     parametrization: str = "curve"
+    contact_motion: str = "rigid"
     curve_directions: str = "plane"
     rel_tol: float = 1e-3
     step_length: float = 1e-3
@@ -157,6 +169,8 @@ class DesignOptions:
         need(self.optimizer in ("gauss-newton", "gradient", "lbfgs", "adam"),
              f"optimizer must be 'gauss-newton', 'gradient', 'lbfgs' or 'adam', found {self.optimizer!r}")
         need(self.learning_rate > 0, f"learning_rate must be positive, found {self.learning_rate}")
+        need(self.contact_motion in ("rigid", "normal", "hybrid"),
+             f"contact_motion must be 'rigid', 'normal' or 'hybrid', found {self.contact_motion!r}")
         need(self.curve_directions in ("normal", "plane"),
              f"curve_directions must be 'normal' or 'plane', found {self.curve_directions!r}")
         need(self.parametrization in ("curve", "vertex"),
@@ -334,6 +348,19 @@ class _Loop:
             self.basis = None
             L = ring_laplacian(edges, self.dof_index.size, X=self.x[self.dof_index], units="metric")
         self.lam_s = lam
+        # design DOFs -> design vertex displacements: the interpolation A per axis, then (contact
+        # motion "normal") each vertex keeps only the part along its own pipe normal n (n n^T)
+        self.B = sp.kron(self.A, sp.identity(3), format="csr")
+        if opts.contact_motion != "rigid":
+            n = self.normals[self.dof_index]
+            P = np.einsum("ni,nj->nij", n, n)  # normal: n n^T
+            if opts.contact_motion == "hybrid":  # e_y e_y^T + n n^T (I - e_y e_y^T)
+                P[:, :, 1] = 0.0
+                P[:, 1, 1] += 1.0
+            k = np.arange(n.shape[0])
+            rows = np.repeat(3 * k[:, None] + np.arange(3), 3, axis=1).ravel()
+            cols = np.tile(3 * k[:, None] + np.arange(3), (1, 3)).ravel()
+            self.B = (sp.csr_matrix((P.ravel(), (rows, cols)), shape=(3 * k.size,) * 2) @ self.B).tocsr()
         self.M = (sp.identity(L.shape[0]) + lam * L).tocsc()  # the Sobolev metric of Eq. 16
         self.smooth = smoothing_operator(L, lam) if lam > 0 else (lambda G: G)
         self.mu = None  # Levenberg-Marquardt damping (Gauss-Newton steps)
@@ -392,8 +419,8 @@ class _Loop:
     def global_step(self, eta):
         """One smoothed descent step with backtracking (Eq. 16); returns (D, eta used, halvings) or None."""
         D0, G = self.value_grad("x")
-        S = np.asarray(self.smooth(self._project(self.A.T @ G[self.dof_index])))
-        move = self.A @ S
+        S = np.asarray(self.smooth(self._project(self._pullback(G[self.dof_index]))))
+        move = self._move(S)
         scale = float(np.max(np.linalg.norm(move, axis=1)))
         if not np.isfinite(scale) or scale == 0:
             return None
@@ -412,7 +439,7 @@ class _Loop:
         taken as they come. Returns ((D, |update|, halvings) or None, new state).
         """
         D0, G = self.value_grad("x")
-        g = self._project(np.asarray(self.A.T @ G[self.dof_index]))
+        g = self._project(self._pullback(G[self.dof_index]))
         params = getattr(self, "offset", np.zeros_like(g))
         updates, opt_state = tx.update(jnp.asarray(g), opt_state, jnp.asarray(params))
         u = np.asarray(updates)
@@ -425,6 +452,14 @@ class _Loop:
             u = 0.5 * u
         return None, opt_state
 
+    def _move(self, delta):
+        """Design vertex displacements (n_design, 3) for design DOF displacements ``delta`` (N, 3)."""
+        return (self.B @ np.reshape(delta, -1)).reshape(-1, 3)
+
+    def _pullback(self, G):
+        """Gradient (N, 3) with respect to the design DOFs from one (n_design, 3) at the design vertices."""
+        return (self.B.T @ np.reshape(G, -1)).reshape(-1, 3)
+
     def _project(self, V):
         """Remove the components along the curve tangents (curve mode), (N, 3)."""
         if self.basis is None:
@@ -434,7 +469,7 @@ class _Loop:
     def _try(self, delta, D0):
         """Move the design by ``delta`` (design DOFs, (N, 3)), relax; keep it if D drops below D0."""
         x = self.x.copy()
-        x[self.dof_index] += self.A @ delta
+        x[self.dof_index] += self._move(delta)
         x = self.relax(x)
         if x is None:
             return None
@@ -468,7 +503,7 @@ class _Loop:
         dd = (3 * sub_design[:, None] + np.arange(3)).ravel()
         Jd = Jx[:, free] @ S + Jx[:, dd].toarray()  # dr / d x_design (sub-problem design vertices)
         rows = np.searchsorted(self.dof_index, sub_design)
-        A3 = sp.kron(self.A[rows], sp.identity(3), format="csr")  # design vertex dofs <- design DOFs
+        A3 = self.B[(3 * rows[:, None] + np.arange(3)).ravel()]  # design vertex dofs <- design DOFs
         J = np.asarray(A3.T @ Jd.T).T  # (k, 3N)
         if self.basis is not None:  # (k, 2N): the two normal directions per node
             J = np.einsum("knj,nji->kni", J.reshape(k, -1, 3), self.basis).reshape(k, -1)  # (k, cN)
@@ -658,7 +693,16 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         timings["optimize"] += time.perf_counter() - t2
         t3 = time.perf_counter()
         curves = loop.curves()
-        final_scene = dataclasses.replace(scene0, supports=_supports(curves, scene0.supports[0].radius))
+        try:
+            final_scene = dataclasses.replace(scene0, supports=_supports(curves, scene0.supports[0].radius))
+        except ValueError as err:  # e.g. neighbouring boards crossed: no machine is built from these
+            if best is None:
+                raise ValueError(f"design round {state['round']}: the extracted supports are not a valid scene "
+                                 f"({err}); try fewer steps (max_steps) or more smoothing") from err
+            warnings.warn(f"design round {state['round']}: the extracted supports are not a valid scene ({err}); "
+                          f"returning round {best['round']}", RuntimeWarning, stacklevel=2)
+            state["rounds"].append(dict(optimized=state["metrics"]["optimized"], verification=None, error=str(err)))
+            break
         timings["extract"] += time.perf_counter() - t3
         if not opts.verify:
             break

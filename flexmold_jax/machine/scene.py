@@ -342,13 +342,17 @@ def _check_no_crossings(curves):
                 raise ValueError(f"supports {a} and {b} cross each other (in the x-z plane)")
 
 
-def square_supports(half: float = 0.13, height: float = 0.05, sag_radius: float = 1.5, corner_gap: float = 0.015,
+def square_supports(half: float = 0.13, height: float = 0.05, sag_radius: float = 1.5, corner_gap: float = 0.0,
                     samples: int = 25, radius: float = 0.005) -> tuple[Support, ...]:
     """Four gently curved boards around a square: centerlines on the planes x, z = +-half.
 
     Each centerline dips toward its middle like a section of a bowl of radius
     ``sag_radius``: y = height + (s^2 - half^2) / (2 sag_radius), s along the board;
-    boards stop ``corner_gap`` short of the corners.
+    boards stop ``corner_gap`` short of the corners. The default 0 is the paper's
+    four-piece frame: neighbouring boards meet at the corners (as the Weingarten
+    supports of a design do), so the contact ring closes and the interior
+    sub-problem applies. With a gap the membrane stays free across each corner and
+    the panel region is coupled to the outside there.
     """
     s = np.linspace(-half + corner_gap, half - corner_gap, samples)
     y = height + (s**2 - half**2) / (2 * sag_radius)

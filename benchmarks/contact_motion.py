@@ -1,0 +1,103 @@
+"""Does the frozen-contact model predict the machine when a board moves? (issue: inverse design)
+
+    python benchmarks/contact_motion.py [--delta 0.001]
+
+The design loop optimises with the contact set of one deflation frozen: when a
+board moves, the membrane stuck on it is moved by a model and the rest
+re-solved. The machine instead deflates afresh and the membrane sticks wherever
+it touches the moved board. This benchmark moves board 0 of the default scene
+(default resolution; the base deflation is shared with
+``benchmarks/resolution.py``'s cache) by ``--delta`` m outward (x) and upward
+(y), re-deflates from scratch (the truth; cached in
+``benchmarks/results/contact_motion_runs/``), and compares the panel region with
+the frozen-contact prediction of each model of how the stuck vertices follow
+(``DesignOptions.contact_motion`` implements the first two):
+
+* ``rigid``: they translate with the board;
+* ``normal``: each moves along its own pipe normal n by n.delta (no sliding on the pipe);
+* ``hybrid_y``: the vertical part of delta is carried rigidly, the horizontal part as ``normal``;
+* ``hybrid_m``: as ``hybrid_y`` with the mean pipe normal of the board's contact band for "vertical".
+
+Writes benchmarks/results/contact_motion.json (mean panel displacement, and the
+mean and max distance between prediction and truth, mm).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+import flexmold_jax as fm
+from flexmold_jax.machine import MembraneConfig, Support, deflate, segment_distances
+from flexmold_jax.machine.deflate import panel_load
+from flexmold_jax.output import write_json
+from resolution import run as resolution_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def follow(n, delta, mbar):
+    """Displacements (k, 3) of the k stuck vertices with pipe normals n (k, 3) under each model."""
+    normal = lambda v: np.einsum("ni,nj,nj->ni", n, n, v)
+    D = np.broadcast_to(delta, n.shape)
+    out = {"rigid": D, "normal": normal(D)}
+    for name, a in (("hybrid_y", np.array([0.0, 1.0, 0.0])), ("hybrid_m", mbar)):
+        carried = np.outer(np.full(n.shape[0], a @ delta), a)
+        out[name] = carried + normal(D - carried)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--delta", type=float, default=1e-3, help="board displacement, m")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "contact_motion.json")
+    args = ap.parse_args()
+    m = MembraneConfig()
+    scene, base, _ = resolution_run(f"{m.edge:g}:{m.band_edge:g}", m.coarse_edge, args.out.parent / "resolution_runs")
+    mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
+    pinned = np.asarray(base.contact) | mesh.boundary_vertex
+    x0, panel = base.x, scene.panel_mask()
+    _, foot, seg = segment_distances(x0, scene.segments[0])
+    board = np.asarray(base.contact) & (scene.segments[1][np.asarray(seg)] == 0)
+    n = x0[board] - np.asarray(foot)[board]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    mbar = n.mean(0) / np.linalg.norm(n.mean(0))
+    cache = args.out.parent / "contact_motion_runs"
+    cache.mkdir(parents=True, exist_ok=True)
+    out = dict(delta_m=args.delta, board_contacts=int(board.sum()), mean_normal=mbar.tolist(), cases={})
+    for axis, name in ((0, "outward"), (1, "upward")):
+        delta = np.zeros(3)
+        delta[axis] = args.delta
+        path = cache / f"board0_{name}_{args.delta:g}.npz"
+        if not path.exists():
+            sup = list(scene.supports)
+            sup[0] = Support(tuple(map(tuple, (sup[0].array + delta).tolist())), sup[0].radius)
+            t = time.perf_counter()
+            r = deflate(dataclasses.replace(scene, supports=tuple(sup)))
+            np.savez(path, x=r.x, contact=r.contact, time=time.perf_counter() - t)
+        truth = np.load(path)
+        true = truth["x"] - x0
+        row = dict(deflation_s=float(truth["time"]), true_mean_mm=float(np.linalg.norm(true[panel], axis=1).mean() * 1e3),
+                   true_dy_mm=float(true[panel][:, 1].mean() * 1e3),
+                   contact_changes=int((np.asarray(truth["contact"]) != np.asarray(base.contact)).sum()), models={})
+        for model, u in follow(n, delta, mbar).items():
+            xs = x0.copy()
+            xs[board] += u
+            sol = fm.solve_equilibrium(mesh, mat, xs, pinned, scene.pressure, scene.gravity, load=load, throw=True)
+            pred = sol.x - x0
+            e = np.linalg.norm(pred[panel] - true[panel], axis=1) * 1e3
+            row["models"][model] = dict(pred_dy_mm=float(pred[panel][:, 1].mean() * 1e3), err_mean_mm=float(e.mean()),
+                                        err_max_mm=float(e.max()))
+        out["cases"][name] = row
+        print(f"{name:8s}: machine {row['true_dy_mm']:+.3f} mm (mean dy); " + ", ".join(
+            f"{k} {v['pred_dy_mm']:+.3f} (error {v['err_mean_mm']:.3f} / {v['err_max_mm']:.3f})"
+            for k, v in row["models"].items()))
+    write_json(args.out, out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+"""The interior sub-problem on the default scene: speed-up, DOF reduction, difference to the full solve.
+
+    python benchmarks/interior.py [--dp 50] [--dy 0.0002] [--repeats 3]
+
+Deflates the default scene at its default resolution (the run is shared with
+``benchmarks/resolution.py``'s cache), closes the contact ring, and re-solves
+with the same pinned set in two ways, the full membrane
+(:func:`flexmold_jax.solve_equilibrium`) and the interior sub-problem
+(:func:`flexmold_jax.machine.solve_interior`), for two changes:
+
+* ``pressure``: the pressure lowered by ``--dp`` Pa (the p* search);
+* ``ring``: the contact vertices of one board raised by ``--dy`` m (a design update).
+
+Both start from the deflated state. Times are medians of ``--repeats`` warm runs (compiled
+once per mesh before). The difference is the largest distance between the two solutions
+over the interior vertices; it is exactly zero in exact arithmetic when the pinned band
+covers every bending stencil (reported as ``band_covers_stencil``). Writes
+benchmarks/results/interior.json.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import flexmold_jax as fm
+from flexmold_jax.machine import MembraneConfig, default_scene, interior_problem, solve_interior
+from flexmold_jax.machine.deflate import panel_load
+from flexmold_jax.output import write_json
+from resolution import run as resolution_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _median(fn, repeats):
+    out, ts = None, []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return out, float(np.median(ts))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dp", type=float, default=50.0, help="pressure change of the re-solve, Pa")
+    ap.add_argument("--dy", type=float, default=0.0002, help="lift of one board's contact vertices, m")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "interior.json")
+    args = ap.parse_args()
+
+    m = MembraneConfig()
+    spec = f"{m.edge:g}:{m.band_edge:g}"  # the default resolution, as the resolution study names it
+    scene, res, t_deflate = resolution_run(spec, m.coarse_edge, args.out.parent / "resolution_runs")
+    assert scene.mesh.n_vertices == default_scene().mesh.n_vertices, "the cached run is not the default scene"
+    mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
+    pinned = np.asarray(res.contact) | mesh.boundary_vertex
+    t = time.perf_counter()
+    prob = interior_problem(mesh, pinned, bending=scene.bending)
+    t_build = time.perf_counter() - t
+    inside = prob.free
+    outside_free = ~pinned & ~inside
+    covers = not np.any(inside[mesh.stencil].any(1) & outside_free[mesh.stencil].any(1))
+
+    # the change of ring: one board's contact vertices lifted by dy (x held)
+    x_ring = res.x.copy()
+    board = np.asarray(res.contact) & (mesh.V_rest[:, 0] > 0.5 * np.abs(mesh.V_rest[:, 2]))
+    x_ring[board, 1] += args.dy
+    cases = {"pressure": (res.x, scene.pressure - args.dp), "ring": (x_ring, scene.pressure)}
+    out = dict(scene="default", n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
+               full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
+               dof_reduction=prob.dof_reduction, band_covers_stencil=bool(covers),
+               interior_elements=int(prob.mesh.F.shape[0]), cases={})
+    for name, (x0, p) in cases.items():
+        full = lambda: fm.solve_equilibrium(mesh, mat, x0, pinned, p, scene.gravity, bending=scene.bending,
+                                            load=load)
+        inner = lambda: solve_interior(prob, mat, x0, p, scene.gravity, bending=scene.bending, load=load)
+        full(), inner()  # compile
+        s_full, t_full = _median(full, args.repeats)
+        s_in, t_in = _median(inner, args.repeats)
+        assert s_full.converged and s_in.converged, (s_full.status, s_in.status)
+        diff = float(np.linalg.norm(s_full.x[inside] - s_in.x[inside], axis=1).max())
+        moved = float(np.linalg.norm(s_full.x[inside] - x0[inside], axis=1).max())
+        out["cases"][name] = dict(pressure=p, full_s=t_full, interior_s=t_in, speedup=t_full / t_in,
+                                  full_iterations=s_full.iterations, interior_iterations=s_in.iterations,
+                                  max_difference_m=diff, interior_moved_m=moved)
+        print(f"{name:8s}: full {t_full:.3f} s ({s_full.iterations} it), interior {t_in:.3f} s "
+              f"({s_in.iterations} it), {t_full / t_in:.1f}x; difference {diff:.2e} m (moved {moved:.2e} m)")
+    print(f"{mesh.n_vertices} vertices; DOFs {prob.full_free_dofs} -> {out['interior_free_dofs']} "
+          f"({prob.dof_reduction:.1f}x fewer); band covers the stencil: {covers}")
+    write_json(args.out, out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
