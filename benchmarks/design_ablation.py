@@ -2,7 +2,8 @@
 
     python benchmarks/design_ablation.py [--steps 15] [--out benchmarks/results/design_ablation.json]
 
-The target is a membrane the machine made (default scene, known boards); the
+The target is a membrane the machine made (default scene with boards 15 mm short
+of the corners, as in tests/test_design.py, and known boards); the
 design starts from boards lifted or lowered by up to 0.8 mm, pose and pressure
 held at their true values (as in tests/test_design.py). Compared:
 
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from flexmold_jax.design.mold import DesignOptions, optimize_supports
-from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene
+from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
 from flexmold_jax.output import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +40,8 @@ VARIANTS = {
 
 
 def reachable_problem(edge=0.015):
-    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=None))
+    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
+                          supports=square_supports(corner_gap=0.015))  # as in tests/test_design.py
     truth = deflate(scene)
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
     lifts = (0.0008, -0.0005, 0.0004, 0.0)

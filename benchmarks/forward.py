@@ -14,8 +14,8 @@ to JSON (default benchmarks/results/forward.json). Times are medians of repeats.
 from __future__ import annotations
 
 import argparse
-import sys
 import os
+import sys
 import time
 from pathlib import Path
 

@@ -48,7 +48,8 @@ def parse(spec: str, coarse: float):
 def run(spec: str, coarse: float, cache: Path, corner_gap: float = 0.0):
     """Deflate one configuration; cached (npz)."""
     c = parse(spec, coarse)
-    scene = default_scene(supports=square_supports(corner_gap=corner_gap), membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
+    scene = default_scene(supports=square_supports(corner_gap=corner_gap),
+                          membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
                                                   pattern=c["pattern"]),
                           schedule=Schedule(step=c["step"], max_penetration=c["max_penetration"]),
                           contact=ContactConfig(projection=c["projection"]))

@@ -102,12 +102,14 @@ class DesignOptions:
             "rigid" (default): each design vertex moves with its pipe's cross-section
             (the material points translate with the board); "normal": it moves only
             along its own pipe normal, by the normal component of its board's
-            displacement, so it stays on the moved pipe without sliding over it.
-            Neither predicts the machine well (docs/design.md): on the default
-            scene a board moved 1 mm outward lowers the panel by 0.27 mm in a full
-            re-deflation, where "rigid" predicts +0.44 mm and "normal" -0.11 mm; a
-            board raised 1 mm lifts it by 0.29 mm, where "rigid" predicts 0.27 mm
-            and "normal" 0.24 mm.
+            displacement, so it stays on the moved pipe without sliding over it;
+            "hybrid": the vertical part of the board's displacement is carried
+            rigidly, the horizontal part as "normal". None predicts the machine well
+            (``benchmarks/contact_motion.py``, docs/design.md): on the default scene a
+            board moved 1 mm outward lowers the panel by 0.27 mm in a full
+            re-deflation, where "rigid" predicts +0.44 mm and "normal" and "hybrid"
+            -0.11 mm; a board raised 1 mm lifts it by 0.29 mm, where "rigid" and
+            "hybrid" predict 0.27 mm and "normal" 0.24 mm.
         curve_directions: in curve mode, "plane" (default): both directions normal
             to the centerline; "normal": only the mean pipe normal of each node's
             contact band (toward the membrane), one DOF per node. On the reachable
@@ -348,8 +350,9 @@ class _Loop:
             self.basis = None
             L = ring_laplacian(edges, self.dof_index.size, X=self.x[self.dof_index], units="metric")
         self.lam_s = lam
-        # design DOFs -> design vertex displacements: the interpolation A per axis, then (contact
-        # motion "normal") each vertex keeps only the part along its own pipe normal n (n n^T)
+        # design DOFs -> design vertex displacements: the interpolation A per axis, then a 3 x 3 map
+        # per vertex: "normal" keeps the part along its own pipe normal n (n n^T); "hybrid" keeps
+        # the vertical part and the normal part of the horizontal rest
         self.B = sp.kron(self.A, sp.identity(3), format="csr")
         if opts.contact_motion != "rigid":
             n = self.normals[self.dof_index]
