@@ -87,3 +87,21 @@ def test_objective_decreases_monotonically(reachable):
         D = [h["D"] for h in history if h["round"] == r]
         assert len(D) >= 2
         assert np.all(np.diff(D) < 0), (r, D)
+
+
+def test_contact_follow_maps():
+    from flexmold_jax.design.mold import contact_follow
+
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(5, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    up, side = np.array([0.0, 1e-3, 0.0]), np.array([1e-3, 0.0, -2e-3])
+    rigid, normal, hybrid = (contact_follow(n, m) for m in ("rigid", "normal", "hybrid"))
+    assert np.allclose(rigid @ side, side)
+    # "normal": each vertex moves along its own normal by n.delta (no tangential slip on the pipe)
+    assert np.allclose(normal @ side, (n @ side)[:, None] * n)
+    # "hybrid": a lift is carried whole; a horizontal move is the "normal" one
+    assert np.allclose(hybrid @ up, up) and np.allclose(hybrid @ side, normal @ side)
+    assert np.allclose(hybrid @ (up + side), up + (n @ side)[:, None] * n)
+    with pytest.raises(ValueError, match="contact_motion"):
+        contact_follow(n, "sliding")

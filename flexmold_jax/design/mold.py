@@ -267,6 +267,27 @@ def initial_design(panel, scene: MachineScene, options: DesignOptions | None = N
     return scene, init, fit, h0_eq7
 
 
+def contact_follow(normals, model: str) -> np.ndarray:
+    """(k, 3, 3) maps from a board's displacement to the displacement of each of k stuck vertices.
+
+    Args:
+        normals: (k, 3) unit pipe normals at the vertices.
+        model: ``DesignOptions.contact_motion``: "rigid" (identity), "normal" (n n^T) or
+            "hybrid" (e_y e_y^T + n n^T (I - e_y e_y^T): the vertical part is carried, the
+            horizontal part moves the vertex along its normal only).
+    """
+    n = np.asarray(normals, dtype=float)
+    if model == "rigid":
+        return np.broadcast_to(np.eye(3), (n.shape[0], 3, 3)).copy()
+    P = np.einsum("ni,nj->nij", n, n)
+    if model == "hybrid":
+        P[:, :, 1] = 0.0
+        P[:, 1, 1] += 1.0
+    elif model != "normal":
+        raise ValueError(f"contact_motion must be 'rigid', 'normal' or 'hybrid', found {model!r}")
+    return P
+
+
 def _curve_nodes(curves, tol=1e-9):
     """Merge the curves' nodes (coincident corner ends become one node).
 
@@ -350,17 +371,12 @@ class _Loop:
             self.basis = None
             L = ring_laplacian(edges, self.dof_index.size, X=self.x[self.dof_index], units="metric")
         self.lam_s = lam
-        # design DOFs -> design vertex displacements: the interpolation A per axis, then a 3 x 3 map
-        # per vertex: "normal" keeps the part along its own pipe normal n (n n^T); "hybrid" keeps
-        # the vertical part and the normal part of the horizontal rest
+        # design DOFs -> design vertex displacements: the interpolation A per axis, then the
+        # 3 x 3 map of contact_motion per vertex
         self.B = sp.kron(self.A, sp.identity(3), format="csr")
         if opts.contact_motion != "rigid":
-            n = self.normals[self.dof_index]
-            P = np.einsum("ni,nj->nij", n, n)  # normal: n n^T
-            if opts.contact_motion == "hybrid":  # e_y e_y^T + n n^T (I - e_y e_y^T)
-                P[:, :, 1] = 0.0
-                P[:, 1, 1] += 1.0
-            k = np.arange(n.shape[0])
+            P = contact_follow(self.normals[self.dof_index], opts.contact_motion)
+            k = np.arange(P.shape[0])
             rows = np.repeat(3 * k[:, None] + np.arange(3), 3, axis=1).ravel()
             cols = np.tile(3 * k[:, None] + np.arange(3), (1, 3)).ravel()
             self.B = (sp.csr_matrix((P.ravel(), (rows, cols)), shape=(3 * k.size,) * 2) @ self.B).tocsr()
