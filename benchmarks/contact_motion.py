@@ -11,12 +11,14 @@ it touches the moved board. This benchmark moves board 0 of the default scene
 (y), re-deflates from scratch (the truth; cached in
 ``benchmarks/results/contact_motion_runs/``), and compares the panel region with
 the frozen-contact prediction of each model of how the stuck vertices follow
-(``DesignOptions.contact_motion`` implements the first two):
+(``DesignOptions.contact_motion`` implements the first three,
+:func:`flexmold_jax.design.mold.contact_follow`):
 
 * ``rigid``: they translate with the board;
 * ``normal``: each moves along its own pipe normal n by n.delta (no sliding on the pipe);
-* ``hybrid_y``: the vertical part of delta is carried rigidly, the horizontal part as ``normal``;
-* ``hybrid_m``: as ``hybrid_y`` with the mean pipe normal of the board's contact band for "vertical".
+* ``hybrid``: the vertical part of delta is carried rigidly, the horizontal part as ``normal``;
+* ``hybrid_m`` (benchmark only): as ``hybrid`` with the mean pipe normal of the board's contact
+  band in place of the vertical.
 
 Writes benchmarks/results/contact_motion.json (mean panel displacement, and the
 mean and max distance between prediction and truth, mm).
@@ -31,22 +33,20 @@ from pathlib import Path
 import numpy as np
 
 import flexmold_jax as fm
-from flexmold_jax.machine import MembraneConfig, Support, deflate, segment_distances
+from flexmold_jax.design.mold import contact_follow
+from flexmold_jax.machine import Support, deflate, segment_distances
 from flexmold_jax.machine.deflate import panel_load
 from flexmold_jax.output import write_json
-from resolution import run as resolution_run
+from resolution import default_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def follow(n, delta, mbar):
     """Displacements (k, 3) of the k stuck vertices with pipe normals n (k, 3) under each model."""
-    normal = lambda v: np.einsum("ni,nj,nj->ni", n, n, v)
-    D = np.broadcast_to(delta, n.shape)
-    out = {"rigid": D, "normal": normal(D)}
-    for name, a in (("hybrid_y", np.array([0.0, 1.0, 0.0])), ("hybrid_m", mbar)):
-        carried = np.outer(np.full(n.shape[0], a @ delta), a)
-        out[name] = carried + normal(D - carried)
+    out = {model: contact_follow(n, model) @ delta for model in ("rigid", "normal", "hybrid")}
+    carried = (mbar @ delta) * mbar  # "hybrid" about the mean band normal instead of the vertical
+    out["hybrid_m"] = carried + contact_follow(n, "normal") @ (delta - carried)
     return out
 
 
@@ -55,10 +55,8 @@ def main():
     ap.add_argument("--delta", type=float, default=1e-3, help="board displacement, m")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "contact_motion.json")
     args = ap.parse_args()
-    m = MembraneConfig()
-    scene, base, _ = resolution_run(f"{m.edge:g}:{m.band_edge:g}", m.coarse_edge, args.out.parent / "resolution_runs")
+    scene, base, _, pinned = default_run(args.out.parent / "resolution_runs")
     mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
-    pinned = np.asarray(base.contact) | mesh.boundary_vertex
     x0, panel = base.x, scene.panel_mask()
     _, foot, seg = segment_distances(x0, scene.segments[0])
     board = np.asarray(base.contact) & (scene.segments[1][np.asarray(seg)] == 0)

@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 
 import flexmold_jax as fm
-from flexmold_jax.machine import MembraneConfig, default_scene, interior_problem, solve_interior
+from flexmold_jax.machine import interior_problem, solve_interior
 from flexmold_jax.machine.deflate import panel_load
 from flexmold_jax.output import write_json
-from resolution import run as resolution_run
+from resolution import default_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,12 +51,8 @@ def main():
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "interior.json")
     args = ap.parse_args()
 
-    m = MembraneConfig()
-    spec = f"{m.edge:g}:{m.band_edge:g}"  # the default resolution, as the resolution study names it
-    scene, res, t_deflate = resolution_run(spec, m.coarse_edge, args.out.parent / "resolution_runs")
-    assert scene.mesh.n_vertices == default_scene().mesh.n_vertices, "the cached run is not the default scene"
+    scene, res, t_deflate, pinned = default_run(args.out.parent / "resolution_runs")
     mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
-    pinned = np.asarray(res.contact) | mesh.boundary_vertex
     t = time.perf_counter()
     prob = interior_problem(mesh, pinned, bending=scene.bending)
     t_build = time.perf_counter() - t

@@ -68,6 +68,17 @@ def run(spec: str, coarse: float, cache: Path, corner_gap: float = 0.0):
     return scene, res, t
 
 
+def default_run(cache: Path):
+    """The default scene's deflation at the default resolution (the study's cached run).
+
+    Returns (scene, result with ``x`` and ``contact``, seconds, pinned (n,) bool: contacts and clamp).
+    """
+    m = MembraneConfig()
+    scene, res, t = run(f"{m.edge:g}:{m.band_edge:g}", m.coarse_edge, cache)
+    assert scene.mesh.n_vertices == default_scene().mesh.n_vertices, "the cached run is not the default scene"
+    return scene, res, t, np.asarray(res.contact) | scene.mesh.boundary_vertex
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", nargs="*", default=DEFAULT_RUNS, help="EDGE[:BAND[:STEP[:PEN]]] per run")

@@ -373,13 +373,8 @@ class _Loop:
         self.lam_s = lam
         # design DOFs -> design vertex displacements: the interpolation A per axis, then the
         # 3 x 3 map of contact_motion per vertex
-        self.B = sp.kron(self.A, sp.identity(3), format="csr")
-        if opts.contact_motion != "rigid":
-            P = contact_follow(self.normals[self.dof_index], opts.contact_motion)
-            k = np.arange(P.shape[0])
-            rows = np.repeat(3 * k[:, None] + np.arange(3), 3, axis=1).ravel()
-            cols = np.tile(3 * k[:, None] + np.arange(3), (1, 3)).ravel()
-            self.B = (sp.csr_matrix((P.ravel(), (rows, cols)), shape=(3 * k.size,) * 2) @ self.B).tocsr()
+        follow = sp.block_diag(list(contact_follow(self.normals[self.dof_index], opts.contact_motion)), format="csr")
+        self.B = (follow @ sp.kron(self.A, sp.identity(3), format="csr")).tocsr()
         self.M = (sp.identity(L.shape[0]) + lam * L).tocsc()  # the Sobolev metric of Eq. 16
         self.smooth = smoothing_operator(L, lam) if lam > 0 else (lambda G: G)
         self.mu = None  # Levenberg-Marquardt damping (Gauss-Newton steps)

@@ -51,7 +51,7 @@ class MembraneConfig:
 
     The defaults (10 mm in the centre, 30 mm toward the clamp, 2 mm across the
     boards: 8265 vertices on the default scene) come from the resolution study
-    (``docs/machine.md``): the cheapest run within 0.05 mm (mean; 0.024 mm) of
+    (``docs/machine.md``): the cheapest run within 0.05 mm (mean; 0.030 mm) of
     the finest (1.5 mm across the boards).
 
     Attributes:
@@ -177,7 +177,7 @@ class Schedule:
         max_penetration: a step that pushes a free vertex deeper than this into
             a pipe is retried at half the step, m. The default 0.3 mm is converged
             on the default scene: 0.1 mm moved the panel centre by 0.008 mm, while
-            1.5 mm moved it by 0.26 mm (``docs/machine.md``).
+            1.5 mm put it 0.34 mm lower (``docs/machine.md``).
         adaptive: halve/grow steps (False: fixed steps of ``step``).
     """
 
@@ -213,8 +213,9 @@ class ContactConfig:
             that touched first, as no slip means), or "radial": its closest point
             on the pipe now (the paper's literal step-and-project; its error grows
             with the penetration depth, so results then depend on
-            ``schedule.max_penetration``: 1.5 mm against 0.3 mm moved the default
-            scene's panel by 0.6 mm).
+            ``schedule.max_penetration``: at 1.5 mm it put the default scene's
+            panel centre 0.45 mm below the converged 0.3 mm run; path projection
+            at 1.5 mm, 0.34 mm).
         loose_tol: Newton tolerance of the intermediate states (before contact has
             settled and before the final pressure), N; a residual f moves the
             membrane by about f / (E h) ~ 3e-8 m at 1e-4 N, far below what
