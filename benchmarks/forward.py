@@ -9,7 +9,8 @@ factorisation and back-substitution (sparsax factor tokens), the Newton
 iterations and the total solve time; then, for every static case in the
 reference folder, our solve time and time per Newton iteration next to the
 ``solve_time_s`` and ``iterations`` LibShell's C++ Newton recorded. Results go
-to JSON (default benchmarks/results/forward.json). Times are medians of repeats.
+to JSON (default benchmarks/results/forward.json). Times are medians of repeats
+(warm: compilation excluded; ``--repeats`` solves per reference case).
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ import flexmold_jax as fm
 from flexmold_jax.energy.api import _flat, shell_params, topology
 from flexmold_jax.energy.shell import terms_for
 from flexmold_jax.output import write_json
-from flexmold_jax.solve.newton import _energy, _free_hessian, _Problem, _value_and_grad, NewtonOptions
+from flexmold_jax.solve.newton import _energy, _Problem, _system_hessian, _value_and_grad, NewtonOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,7 +50,7 @@ def bench_sheet(n_side: int) -> dict:
     pinned = mesh.boundary_vertex
     params = shell_params(mesh, mat, p, g)
     terms = terms_for(params.material, p, g)
-    prob = _Problem(mesh, terms, np.repeat(pinned, 3), NewtonOptions())
+    prob = _Problem(mesh, terms, np.repeat(pinned, 3), NewtonOptions(), params.V_rest)
     # a representative state: the equilibrium itself (solve first; includes compilation)
     t0 = time.perf_counter()
     sol = fm.solve_equilibrium(mesh, mat, mesh.V_rest, pinned, p, g)
@@ -63,10 +64,10 @@ def bench_sheet(n_side: int) -> dict:
     tok = factor()
     res = dict(
         n_vertices=mesh.n_vertices, n_free_dof=int(n_free), n_system_dof=int(n_sys), hessian_nnz_free=int(prob.sys.sel.size),
-        energy_s=_median_time(lambda: _energy(x, params, topo, terms)),
-        energy_and_gradient_s=_median_time(lambda: _value_and_grad(x, params, topo, terms)),
-        hessian_assembly_s=_median_time(lambda: _free_hessian(x, params, topo, prob.scatter, prob.sel, terms,
-                                                              False, prob.pattern.nnz)),
+        energy_s=_median_time(lambda: _energy(x, params, topo, terms, prob.rest)),
+        energy_and_gradient_s=_median_time(lambda: _value_and_grad(x, params, topo, terms, prob.rest)),
+        hessian_assembly_s=_median_time(lambda: _system_hessian(x, params, topo, prob.src, prob.dst, terms,
+                                                                False, prob.sys.sel.size, prob.rest)),
         factorization_s=_median_time(factor),
         back_substitution_s=_median_time(lambda: sparsax.solve_factor(tok, b)),
     )
@@ -80,7 +81,7 @@ def bench_sheet(n_side: int) -> dict:
     return res
 
 
-def bench_reference(ref_dir: Path) -> list:
+def bench_reference(ref_dir: Path, repeats: int = 3) -> list:
     out = []
     for f in sorted(ref_dir.glob("*.npz")):
         d = np.load(f)
@@ -90,13 +91,16 @@ def bench_reference(ref_dir: Path) -> list:
         mat = fm.Material(float(d["E"]), float(d["nu"]), float(d["h"]), float(d["rho"]))
         args = (mesh, mat, d["V_init"], d["pinned"], float(d["p"]), float(d["g"]))
         fm.solve_equilibrium(*args)  # compile
-        t0 = time.perf_counter()
-        sol = fm.solve_equilibrium(*args)
-        t = time.perf_counter() - t0
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            sol = fm.solve_equilibrium(*args)
+            times.append(time.perf_counter() - t0)
+        t = float(np.median(times))
         ref_t, ref_it = float(d["solve_time_s"]), int(d["iterations"])
         out.append(dict(case=f.stem, n_vertices=mesh.n_vertices, converged=sol.converged,
                         max_abs_dev_m=float(np.abs(sol.x - d["V"]).max()), residual_n=sol.residual,
-                        solve_s=t, iterations=sol.iterations, per_iteration_s=t / max(sol.iterations, 1),
+                        solve_s=t, solve_s_runs=times, iterations=sol.iterations, per_iteration_s=t / max(sol.iterations, 1),
                         libshell_solve_s=ref_t, libshell_iterations=ref_it,
                         libshell_per_iteration_s=ref_t / ref_it, total_ratio=t / ref_t,
                         per_iteration_ratio=(t / max(sol.iterations, 1)) / (ref_t / ref_it),
@@ -111,6 +115,7 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="*", default=[2500, 10000, 40000])
     ap.add_argument("--reference-dir", type=Path, default=Path(os.environ.get(
         "FLEXMOLD_REFERENCE_DIR", ROOT.parent / "shared" / "reference" / "libshell")))
+    ap.add_argument("--repeats", type=int, default=3, help="solves per reference case (the median is reported)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "forward.json")
     args = ap.parse_args()
     sheets = []
@@ -124,7 +129,7 @@ def main():
     if not args.reference_dir.is_dir():
         print(f"no LibShell reference data at {args.reference_dir} (set FLEXMOLD_REFERENCE_DIR or "
               "--reference-dir): the comparison with LibShell is skipped", file=sys.stderr)
-    refs = bench_reference(args.reference_dir) if args.reference_dir.is_dir() else []
+    refs = bench_reference(args.reference_dir, args.repeats) if args.reference_dir.is_dir() else []
     write_json(args.out, dict(machine=dict(cpus=os.cpu_count(), jax=jax.__version__, sparsax=sparsax.__version__),
                               sheets=sheets, reference=refs))
     print(f"wrote {args.out}")

@@ -96,6 +96,22 @@ def test_single_face_hessian_without_pressure_and_vmap(cases):
         assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-13 * float(jnp.abs(b).max()))
 
 
+@pytest.mark.parametrize("project", [False, True])
+def test_packed_hessians_are_the_upper_triangles(cases, project):
+    """``packed=True`` (what the Newton assembly uses) returns the upper triangles, row-major."""
+    mesh, x = cases["curved"]
+    params = shell_params(mesh, MAT, -900.0, 9.81)
+    topo = topology(mesh)
+    terms = Terms(bending=True, pressure=True, gravity=True)
+    ref = element_hessians(x, params, topo, terms)
+    if project:
+        ref = jax.vmap(project_psd)(ref)
+    packed = element_hessians_fast(x, params, topo, terms, project=project, packed=True, tile=4, chunk=4)
+    iu = np.triu_indices(18)
+    assert packed.shape == (mesh.n_faces, iu[0].size)
+    assert _rel_err(packed, np.asarray(ref)[:, iu[0], iu[1]]) <= 1e-10
+
+
 def test_projected_fast_hessians_equal_projected_autodiff(cases):
     """``project=True`` equals ``project_psd`` of the autodiff blocks (what
     ``element_hessians(project=True)`` computes)."""

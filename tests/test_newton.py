@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from flexmold_jax import EquilibriumError, Material, Status, energy_gradient, rectangle, solve_equilibrium
+from flexmold_jax import (EquilibriumError, Material, Status, energy_gradient, energy_hessian, rectangle,
+                          solve_equilibrium)
 
 MAT = Material()
 
@@ -31,12 +32,41 @@ def test_converged_solution_is_an_equilibrium(sheet, dome):
     assert dome.residual_history[-1] == dome.residual and dome.iterations == len(dome.residual_history) - 1
 
 
-@pytest.mark.parametrize("method", ["klu", "scipy", "cg"])
-def test_linear_solvers_reach_the_same_equilibrium(sheet, dome, method):
+@pytest.mark.parametrize("option", [dict(linear_solver="klu"), dict(linear_solver="scipy"), dict(linear_solver="cg"),
+                                    dict(system="dirichlet")])
+def test_linear_solvers_reach_the_same_equilibrium(sheet, dome, option):
+    """Other factorisations, and the Dirichlet system (pinned rows kept as scaled identity rows)
+    instead of the free block, reach the same state."""
     mesh, pinned = sheet
-    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, linear_solver=method)
+    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, **option)
     assert sol.converged, sol.summary()
     assert np.abs(sol.x - dome.x).max() < 1e-10
+
+
+@pytest.mark.parametrize("system", ["free", "dirichlet"])
+def test_newton_system_is_the_exact_free_hessian(sheet, dome, system):
+    """The matrix Newton factors (packed element blocks scattered into the system's upper triangle)
+    against ``energy_hessian`` (the full pattern, assembled another way): free block equal; with
+    ``system="dirichlet"`` the pinned rows carry no off-diagonal entries."""
+    from flexmold_jax.energy.api import shell_params
+    from flexmold_jax.energy.shell import terms_for
+    from flexmold_jax.solve.newton import NewtonOptions, _Problem
+
+    mesh, pinned = sheet
+    params = shell_params(mesh, MAT, -800.0, 9.81)
+    prob = _Problem(mesh, terms_for(params.material, -800.0, 9.81), np.repeat(pinned, 3),
+                    NewtonOptions(system=system), params.V_rest)
+    Ax, _ = prob.hessian(dome.x.reshape(-1), params, False)
+    n = prob.sys.free.size
+    A = np.zeros((n, n))
+    np.add.at(A, (prob.sys.Ai, prob.sys.Aj), np.asarray(Ax))
+    A = np.triu(A) + np.triu(A, 1).T
+    H = energy_hessian(mesh, MAT, dome.x, -800.0).toarray()
+    f = prob.free_pos
+    assert n == (3 * mesh.n_vertices if system == "dirichlet" else f.size)
+    np.testing.assert_allclose(A[np.ix_(f, f)], H[np.ix_(prob.free, prob.free)], rtol=0, atol=1e-12 * np.abs(H).max())
+    rows = np.setdiff1d(np.arange(n), f)
+    assert np.all(A[rows] - np.diag(np.diag(A))[rows] == 0) and np.all(np.diag(A)[rows] > 0)
 
 
 def test_ramped_and_unramped_solves_agree(sheet, dome):
@@ -79,7 +109,7 @@ def test_unconverged_solve_is_never_silent(sheet):
 
 @pytest.mark.parametrize("bad, match", [
     (dict(tol=-1.0), "tol"), (dict(ramp=0), "ramp"), (dict(linear_solver="magic"), "linear_solver"),
-    (dict(hessian="approx"), "hessian"),
+    (dict(hessian="approx"), "hessian"), (dict(system="full"), "system"),
 ])
 def test_bad_options_are_rejected(sheet, bad, match):
     mesh, pinned = sheet

@@ -370,9 +370,10 @@ def _entries(s: dict, params: ShellParams, terms: Terms, mz=_identity):
     return get
 
 
-def _unique_rows(get, terms: Terms):
+def _unique_rows(get, terms: Terms, packed: bool = False):
     """The distinct entries as row blocks (list of (r, *batch) arrays) and, for each
-    of the (3k)^2 entries in row-major order, its row in their concatenation."""
+    of the (3k)^2 entries in row-major order (of the (3k)(3k+1)/2 upper-triangle
+    entries, row-major, if ``packed``), its row in their concatenation."""
     n = 3 * terms.stencil_size
     pieces, index = [], {}
 
@@ -394,7 +395,8 @@ def _unique_rows(get, terms: Terms):
             add(val, [((3 + i) * 3 + c, (3 + i) * 3 + d) for i in range(3)])
         for (c, d), val in oof.items():
             add(val, [((3 + i) * 3 + c, (3 + j) * 3 + d) for i, j in _OO])
-    perm = np.array([index[(min(a, b), max(a, b))] for a in range(n) for b in range(n)], np.int32)
+    pairs = zip(*np.triu_indices(n)) if packed else ((a, b) for a in range(n) for b in range(n))
+    perm = np.array([index[(min(a, b), max(a, b))] for a, b in pairs], np.int32)
     return pieces, perm
 
 
@@ -442,9 +444,9 @@ def rest_geometry_fast(topo: Topology, V_rest) -> FaceRest:
     return _rest_tiles([tuple(Xs[:, v, c] for c in range(3)) for v in range(6)], topo.has_nb.T)
 
 
-def _chunk_hessians(xt, nbt, rt, params, terms, rest):
+def _chunk_hessians(xt, nbt, rt, params, terms, rest, packed):
     """One chunk: positions, flags (3, T, tile), rest positions or a FaceRest with
-    leaves (T, tile, ...) -> (T, tile, 3k, 3k). With bending the positions are in
+    leaves (T, tile, ...) -> (T, tile, 3k, 3k), or (T, tile, 3k(3k+1)/2) if ``packed``. With bending the positions are in
     the rotated per-edge layout (4, 3, 3, T, tile) (slot l, component, edge i),
     else (3, 3, T, tile) (vertex, component)."""
     n = 3 * terms.stencil_size
@@ -466,15 +468,15 @@ def _chunk_hessians(xt, nbt, rt, params, terms, rest):
         rest = mz(_rest_tiles(Xr, nbt, rr))
     X, rot = unpack(xt)
     get = _entries(_stage1(X, nbt, rest, params, terms, mz, rot), params, terms, mz)
-    pieces, perm = _unique_rows(get, terms)
+    pieces, perm = _unique_rows(get, terms, packed)
     U = jnp.concatenate([jnp.moveaxis(p, 0, 1) for p in pieces], axis=1)  # (T, rows, tile)
     T, tile = nbt.shape[1], nbt.shape[2]
-    return jnp.transpose(U[:, perm], (0, 2, 1)).reshape(T, tile, n, n)
+    return jnp.transpose(U[:, perm], (0, 2, 1)).reshape((T, tile) + ((-1,) if packed else (n, n)))
 
 
-@partial(jax.jit, static_argnames=("terms", "project", "tile", "chunk"))
+@partial(jax.jit, static_argnames=("terms", "project", "tile", "chunk", "packed"))
 def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Terms, project: bool = False,
-                          rest: FaceRest | None = None, tile: int = 16, chunk: int = 16):
+                          rest: FaceRest | None = None, tile: int = 16, chunk: int = 16, packed: bool = False):
     """Per-element Hessians (m, 3k, 3k), J/m^2: same contract as
     :func:`~flexmold_jax.energy.hessian.element_hessians` (k = 6 with bending, 3 without;
     gravity is linear and adds nothing), computed in closed form.
@@ -487,6 +489,8 @@ def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Te
             the rest shape); by default it is computed from ``params.V_rest``.
         tile, chunk: faces per contiguous tile and tiles per ``lax.map`` step
             (performance only).
+        packed: return only the upper triangles, (m, 3k(3k+1)/2) in row-major
+            order of ``np.triu_indices(3k)`` (what a symmetric assembly needs).
     """
     idx = topo.stencil if terms.bending else topo.F
     lay = _ROT if terms.bending else np.arange(3)  # rotated per-edge slots with bending
@@ -512,11 +516,14 @@ def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Te
     xs = [soa(fields[0]), jnp.moveaxis(tiles(fields[1]), 3, 1)]
     if rest is None:
         xs.append(soa(fields[2]))
-        body = lambda a: _chunk_hessians(a[0], a[1], a[2], params, terms, None)  # noqa: E731
+        body = lambda a: _chunk_hessians(a[0], a[1], a[2], params, terms, None, packed and not project)  # noqa: E731
     else:
         xs.append(FaceRest(*[tiles(a) for a in fields[2:]]))
-        body = lambda a: _chunk_hessians(a[0], a[1], None, params, terms, a[2])  # noqa: E731
-    He = jax.lax.map(body, tuple(xs)).reshape(mp, n, n)[:m]
+        body = lambda a: _chunk_hessians(a[0], a[1], None, params, terms, a[2], packed and not project)  # noqa: E731
+    He = jax.lax.map(body, tuple(xs))
+    if packed and not project:
+        return He.reshape(mp, -1)[:m]
+    He = He.reshape(mp, n, n)[:m]
     if project:
         He = jax.vmap(project_psd)(He)
-    return He
+    return He[:, *np.triu_indices(n)] if packed else He

@@ -155,10 +155,15 @@ def energy_parts_flat(x_flat, params: ShellParams, topo: Topology, terms: Terms)
     return parts
 
 
-def total_energy(x_flat, params: ShellParams, topo: Topology, terms: Terms):
-    """Total energy at flat positions x (3n,), J (one fused sum over elements)."""
+def total_energy(x_flat, params: ShellParams, topo: Topology, terms: Terms, rest: FaceRest | None = None):
+    """Total energy at flat positions x (3n,), J (one fused sum over elements).
+
+    ``rest``: optionally the precomputed :func:`rest_geometry` of ``params.V_rest``
+    (about half the cost of an energy evaluation; a solver that does not
+    differentiate with respect to the rest shape computes it once).
+    """
     X = x_flat.reshape(-1, 3)
-    rest = rest_geometry(topo, params.V_rest)
+    rest = rest_geometry(topo, params.V_rest) if rest is None else rest
     xe = element_positions(x_flat, topo, terms)
     e = jnp.sum(jax.vmap(face_energy, (0, 0, 0, None, None))(xe, topo.has_nb, rest, params, terms))
     if terms.gravity:

@@ -125,10 +125,11 @@ class MachineRun:
         self.load = panel_load(scene)
         self.params = lambda p: shell_params(self.mesh, mat, p, scene.gravity, load=self.load)
         self.terms = terms_for(mat, 1.0, scene.gravity, scene.bending)
-        self.opts = NewtonOptions(tol=scene.tol, ramp="none", max_iter=80, progress=False)
+        self.opts = NewtonOptions(tol=scene.tol, ramp="none", max_iter=80, system="dirichlet", progress=False)
         # intermediate states (before contact has settled) need not be resolved to
         # round-off: contact is decided on positions accurate to ~1e-9 m anyway
-        self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80, progress=False)
+        self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80,
+                                   system="dirichlet", progress=False)
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []

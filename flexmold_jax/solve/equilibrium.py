@@ -36,7 +36,7 @@ from ..energy.hessian import hessian_pattern
 from ..material import Material
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, full_from_upper, solve_spd, symmetric_matvec, _cholmod, _klu
-from .newton import NewtonOptions, _free_hessian, free_system, newton_solve
+from .newton import NewtonOptions, _system, _system_hessian, newton_solve
 from .solution import EquilibriumError, Solution
 
 __all__ = ["solve_equilibrium", "EquilibriumContext"]
@@ -61,14 +61,19 @@ class EquilibriumContext:
         return np.nonzero(~np.repeat(self.pinned, 3))[0]
 
     def free_hessian(self):
-        """Exact free-free Hessian at the solution: (Ai, Aj, Ax) upper-triangle COO (device arrays)."""
+        """Exact free-free Hessian at the solution: (Ai, Aj, Ax) upper-triangle COO (device arrays).
+
+        The system (pattern and scatter map) is the one the Newton solve of this pinned set
+        built with ``system="free"`` (memoised on the mesh), so it is not rebuilt here."""
         memo = self.__dict__.setdefault("_memo", {})
         if "H" not in memo:
             pat = hessian_pattern(self.mesh, self.terms.bending)
-            sys = free_system(pat, np.repeat(self.pinned, 3))
-            Ax = _free_hessian(jnp.asarray(self.x), self.params, topology(self.mesh), jnp.asarray(pat.scatter),
-                               jnp.asarray(sys.sel), self.terms, False, pat.nnz)
-            memo["H"] = (jnp.asarray(sys.Ai), jnp.asarray(sys.Aj), Ax)
+            sys, src, dst, Ai, Aj = _system(self.mesh, pat, self.terms.bending, np.repeat(self.pinned, 3), "free")
+            if sys.free.size != self.free_dofs.size:
+                raise ValueError("a free vertex that is in no element has no stiffness: pin it")
+            Ax = _system_hessian(jnp.asarray(self.x), self.params, topology(self.mesh), src, dst, self.terms,
+                                 False, sys.sel.size)
+            memo["H"] = (Ai, Aj, Ax)
         return memo["H"]
 
     def check_stability(self) -> bool:

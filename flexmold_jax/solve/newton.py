@@ -21,7 +21,7 @@ import numpy as np
 from ..energy.api import topology
 from ..energy.element_hessian import element_hessians_fast
 from ..energy.hessian import HessianPattern, assemble, hessian_pattern
-from ..energy.shell import ShellParams, Terms, total_energy
+from ..energy.shell import ShellParams, Terms, rest_geometry, total_energy
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, solve_general, solve_spd
 from .solution import Solution, Status
@@ -40,6 +40,13 @@ class NewtonOptions:
         ramp: "auto", "none" or an int number of equal pressure steps.
         max_bisections: load-step halvings allowed with ramp="auto".
         linear_solver: "cholmod", "cg", "klu" or "scipy".
+        system: which matrix is factored. "free" (default): the free-DOF block
+            alone, the smallest system (one symbolic analysis per pinned set,
+            cached by sparsax per sparsity pattern). "dirichlet": every DOF of
+            the mesh, pinned rows replaced by scaled identity rows, so that any
+            pinned set of the mesh shares one pattern and one symbolic analysis
+            (what the contact loop of :func:`~flexmold_jax.deflate` uses, where
+            every contact event changes the pinned set).
         hessian: "exact" (projected only as a fallback) or "projected" (always).
         armijo: sufficient-decrease constant.
         progress: show a tqdm bar over Newton iterations.
@@ -52,6 +59,7 @@ class NewtonOptions:
     ramp: object = "auto"
     max_bisections: int = 8
     linear_solver: str = "cholmod"
+    system: str = "free"
     hessian: str = "exact"
     armijo: float = 1e-4
     progress: bool = False
@@ -65,6 +73,8 @@ class NewtonOptions:
             raise ValueError(f"ramp must be 'auto', 'none' or a positive int, found {self.ramp!r}")
         if self.linear_solver not in ("cholmod", "cg", "klu", "scipy"):
             raise ValueError(f"unknown linear_solver {self.linear_solver!r}")
+        if self.system not in ("free", "dirichlet"):
+            raise ValueError(f"system must be 'free' or 'dirichlet', found {self.system!r}")
         if self.hessian not in ("exact", "projected"):
             raise ValueError(f"hessian must be 'exact' or 'projected', found {self.hessian!r}")
 
@@ -103,11 +113,12 @@ def free_system(pattern: HessianPattern, pinned_dofs: np.ndarray) -> FreeSystem:
 
 
 @partial(jax.jit, static_argnames="terms")
-def _value_and_grad(x, params, topo, terms):
-    return jax.value_and_grad(total_energy)(x, params, topo, terms)
+def _value_and_grad(x, params, topo, terms, rest=None):
+    return jax.value_and_grad(total_energy)(x, params, topo, terms, rest)
 
 
 _energy = jax.jit(total_energy, static_argnames="terms")
+_rest_geometry = jax.jit(rest_geometry)
 
 
 @partial(jax.jit, static_argnames=("terms", "project", "nnz"))
@@ -116,39 +127,68 @@ def _hessian_values(x, params, topo, scatter, terms, project, nnz):
     return assemble(element_hessians_fast(x, params, topo, terms, project=project), scatter, nnz)
 
 
-_take = jax.jit(lambda v, idx: v[idx])
+def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
+    """Where the packed element Hessians land in a system (``sel``: its slots in ``pattern``).
 
-
-def _free_hessian(x, params, topo, scatter, sel, terms, project, nnz):
-    """Values of the free upper triangle (``sel`` of :class:`FreeSystem`)."""
-    return _take(_hessian_values(x, params, topo, scatter, terms, project, nnz), sel)
+    Returns (src, dst), (nnz_e,) int32 device arrays: the system's values are
+    ``segment_sum(H.reshape(-1)[src], dst)`` with ``H`` the (m, d(d+1)/2) upper
+    triangles of ``element_hessians_fast(..., packed=True)``, d = 3 * stencil_size.
+    Each element pair (a, b) is taken once, from the triangle it maps to.
+    """
+    d = 3 * stencil_size
+    iu = np.triu_indices(d)
+    pidx = np.zeros((d, d), np.int64)
+    pidx[iu] = np.arange(iu[0].size)
+    pidx = np.maximum(pidx, pidx.T).ravel()
+    inv = np.full(pattern.nnz, -1, np.int64)
+    inv[sel] = np.arange(sel.size)
+    slot = inv[pattern.scatter]
+    ent = np.nonzero(slot >= 0)[0]
+    e, ab = np.divmod(ent, d * d)
+    return jnp.asarray((e * iu[0].size + pidx[ab]).astype(np.int32)), jnp.asarray(slot[ent].astype(np.int32))
 
 
 @partial(jax.jit, static_argnames=("terms", "project", "nnz"))
-def _dirichlet_hessian(x, params, topo, scatter, sel, keep, diag, unit, terms, project, nnz):
+def _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
+    """(nnz,) values of a system upper triangle (``src``, ``dst`` from :func:`packed_scatter`)."""
+    He = element_hessians_fast(x, params, topo, terms, project=project, rest=rest, packed=True)
+    return jax.ops.segment_sum(He.reshape(-1)[src], dst, num_segments=nnz)
+
+
+@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
+def _dirichlet_hessian(x, params, topo, src, dst, keep, diag, unit, terms, project, nnz, rest):
     """System values with pinned rows: off-diagonals of pinned DOFs zeroed (``keep``), their diagonal
     (``unit`` (n_sys,) mask over the ``diag`` slots) set to the mean |free diagonal|. Fixed shapes:
     a new pinned set recompiles nothing."""
-    Ax = jnp.where(keep, _hessian_values(x, params, topo, scatter, terms, project, nnz)[sel], 0.0)
+    Ax = jnp.where(keep, _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest), 0.0)
     d = jnp.abs(Ax[diag])
     n_free = jnp.sum(~unit)
     scale = jnp.where(n_free > 0, jnp.sum(jnp.where(unit, 0.0, d)) / jnp.maximum(n_free, 1), 1.0)
     return Ax.at[diag].set(jnp.where(unit, scale, Ax[diag])), scale
 
 
-def _system(mesh: Mesh, pattern: HessianPattern, bending: bool):
-    """The upper-triangle system over every DOF that appears in the pattern, memoised on the mesh.
+def _system(mesh: Mesh, pattern: HessianPattern, bending: bool, pinned_dofs: np.ndarray, mode: str):
+    """The upper-triangle system Newton factors (see ``NewtonOptions.system``), memoised on the mesh.
 
-    Returns (FreeSystem, scatter, sel, Ai, Aj) with the index arrays on the device.
+    "dirichlet": every DOF that appears in the pattern (one system per mesh);
+    "free": those that are not pinned either (the systems of the last few pinned sets are kept).
+    Returns (FreeSystem, src, dst, Ai, Aj): ``src``, ``dst`` from :func:`packed_scatter`, the
+    index arrays on the device.
     """
-    memo = mesh.__dict__.setdefault("_memo", {})
-    key = ("newton_system", bool(bending))
-    if key not in memo:
-        has_diag = np.zeros(pattern.n_dof, bool)
-        has_diag[pattern.rows[pattern.rows == pattern.cols]] = True
-        sys = free_system(pattern, ~has_diag)
-        memo[key] = (sys, jnp.asarray(pattern.scatter), jnp.asarray(sys.sel), jnp.asarray(sys.Ai), jnp.asarray(sys.Aj))
-    return memo[key]
+    systems = mesh.__dict__.setdefault("_memo", {}).setdefault(("newton_system", bool(bending), mode), {})
+    tag = np.packbits(pinned_dofs).tobytes() if mode == "free" else b""
+    if tag not in systems:
+        drop = np.ones(pattern.n_dof, bool)  # DOFs in no element have no force and no row
+        drop[pattern.rows[pattern.rows == pattern.cols]] = False
+        sys = free_system(pattern, drop | pinned_dofs if mode == "free" else drop)
+        if len(systems) >= _SYSTEMS_KEPT:
+            systems.pop(next(iter(systems)))  # the oldest
+        systems[tag] = (sys, *packed_scatter(pattern, sys.sel, 6 if bending else 3), jnp.asarray(sys.Ai),
+                        jnp.asarray(sys.Aj))
+    return systems[tag]
+
+
+_SYSTEMS_KEPT = 4  # free systems memoised per mesh (the most recent pinned sets)
 
 
 class _IndefiniteStep(Exception):
@@ -159,18 +199,23 @@ class _Problem:
     """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state).
 
     Free-DOF vectors live on the host (numpy), so a new pinned set (a contact
-    event) recompiles nothing but a gather.
+    event) recompiles nothing but a gather. The rest geometry of ``V_rest`` (n, 3)
+    is computed once: nothing is differentiated here.
     """
 
-    def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions):
+    def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions, V_rest):
         self.topo = topology(mesh)
+        self.rest = _rest_geometry(self.topo, V_rest)
         self.terms = terms
         self.pattern = hessian_pattern(mesh, terms.bending)
-        self.sys, self.scatter, self.sel, self.Ai, self.Aj = _system(mesh, self.pattern, terms.bending)
-        # Dirichlet rows: pinned DOFs keep their rows in the (fixed) pattern with
-        # the off-diagonal entries zeroed and a unit-scale diagonal, so a contact
+        pinned_dofs = np.asarray(pinned_dofs, bool)
+        self.sys, self.src, self.dst, self.Ai, self.Aj = _system(mesh, self.pattern, terms.bending, pinned_dofs,
+                                                                     opts.system)
+        # with system="dirichlet", pinned DOFs keep their rows in the (fixed) pattern
+        # with the off-diagonal entries zeroed and a unit-scale diagonal, so a contact
         # event changes values only: no new symbolic analysis, no recompilation
-        free_sys = ~np.asarray(pinned_dofs)[self.sys.free]
+        # (with "free" there are no pinned rows and these masks are trivial)
+        free_sys = ~pinned_dofs[self.sys.free]
         self.free_pos = np.nonzero(free_sys)[0]
         self.free = self.sys.free[self.free_pos]  # free DOFs (a DOF in no element has no force)
         self.keep = jnp.asarray(free_sys[self.sys.Ai] & free_sys[self.sys.Aj])
@@ -186,7 +231,7 @@ class _Problem:
     def value_grad(self, x, params):
         """(energy J, free gradient (n_free,) N, its inf-norm) at flat positions x (numpy)."""
         t0 = time.perf_counter()
-        E, g = _value_and_grad(x, params, self.topo, self.terms)
+        E, g = _value_and_grad(x, params, self.topo, self.terms, self.rest)
         gf = np.asarray(g)[self.free]
         r = float(np.max(np.abs(gf))) if gf.size else 0.0
         self.t["energy_grad"] += time.perf_counter() - t0
@@ -196,8 +241,8 @@ class _Problem:
         """(values (nnz_sys,) of the system matrix on the device, mean |free diagonal|): the free block
         exact (or projected), pinned rows identity-scaled."""
         t0 = time.perf_counter()
-        Ax, scale = _dirichlet_hessian(x, params, self.topo, self.scatter, self.sel, self.keep, self.diag, self.unit,
-                                       self.terms, project, self.pattern.nnz)
+        Ax, scale = _dirichlet_hessian(x, params, self.topo, self.src, self.dst, self.keep, self.diag, self.unit,
+                                       self.terms, project, self.sys.sel.size, self.rest)
         Ax.block_until_ready()
         self.t["hessian"] += time.perf_counter() - t0
         return Ax, float(scale)
@@ -246,10 +291,18 @@ class _Problem:
         d = np.asarray(solve_general(self.Ai, self.Aj, Ax, self._embed(-gf), "klu"))[self.free_pos]
         return d if descent(d) else -gf
 
+    def energy(self, x, params):
+        """Energy only, J (the line search's rejected trials need no gradient)."""
+        t0 = time.perf_counter()
+        E = float(_energy(x, params, self.topo, self.terms, self.rest))
+        self.t["energy_grad"] += time.perf_counter() - t0
+        return E
+
     def line_search(self, x, params, E, gf, d):
         """Backtracking Armijo; returns (x_new, alpha, (E, free gradient, residual) at x_new) or
-        (None, 0, None) on failure. Each trial evaluates energy and gradient together, so the
-        accepted point's gradient (the next iteration's) costs no extra pass."""
+        (None, 0, None) on failure. The full step is tried with energy and gradient together (it
+        is usually accepted, and its gradient is the next iteration's); shorter trials evaluate
+        the energy alone, and the gradient once a trial is accepted."""
         t0, t_eg = time.perf_counter(), self.t["energy_grad"]
         slope = float(gf @ d)
         alpha = 1.0
@@ -257,13 +310,13 @@ class _Problem:
             for _ in range(40):
                 x_new = x.copy()
                 x_new[self.free] += alpha * d
-                at_new = self.value_grad(x_new, params)
-                E_new = at_new[0]
+                at_new = self.value_grad(x_new, params) if alpha == 1.0 else None
+                E_new = self.energy(x_new, params) if at_new is None else at_new[0]
                 if np.isfinite(E_new) and (E_new <= E + self.opts.armijo * alpha * slope
                                            or abs(slope) < 1e-13 * max(abs(E), 1e-300)):
                     # (the second test: near round-off the energy decrease is
                     # unresolvable, and the full Newton step is the right one)
-                    return x_new, alpha, at_new
+                    return x_new, alpha, self.value_grad(x_new, params) if at_new is None else at_new
                 alpha *= 0.5
             return None, 0.0, None
         finally:  # (the energy and gradient evaluations count under energy_grad)
@@ -288,7 +341,7 @@ def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.n
     t_start = time.perf_counter()
     n = mesh.n_vertices
     x = np.array(x0, dtype=np.float64).reshape(-1)
-    prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts)
+    prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts, params.V_rest)
     fractions = _load_schedule(opts.ramp)
     done, history, loads, iters, bisections = 0.0, [], [], 0, 0
     status = Status.CONVERGED
