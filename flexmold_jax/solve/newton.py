@@ -148,19 +148,29 @@ def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
     return jnp.asarray((e * iu[0].size + pidx[ab]).astype(np.int32)), jnp.asarray(slot[ent].astype(np.int32))
 
 
-@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
-def _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
-    """(nnz,) values of a system upper triangle (``src``, ``dst`` from :func:`packed_scatter`)."""
-    He = element_hessians_fast(x, params, topo, terms, project=project, rest=rest, packed=True)
+@partial(jax.jit, static_argnames=("terms", "project"))
+def _packed_hessians(x, params, topo, terms, project, rest=None):
+    """(m, d(d+1)/2) element upper triangles (shapes fixed per mesh: compiled once)."""
+    return element_hessians_fast(x, params, topo, terms, project=project, rest=rest, packed=True)
+
+
+@partial(jax.jit, static_argnames="nnz")
+def _scatter_packed(He, src, dst, nnz):
+    """System values from packed element blocks (recompiled per system size: a small program)."""
     return jax.ops.segment_sum(He.reshape(-1)[src], dst, num_segments=nnz)
 
 
-@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
-def _dirichlet_hessian(x, params, topo, src, dst, keep, diag, unit, terms, project, nnz, rest):
+def _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
+    """(nnz,) values of a system upper triangle (``src``, ``dst`` from :func:`packed_scatter`)."""
+    return _scatter_packed(_packed_hessians(x, params, topo, terms, project, rest), src, dst, nnz)
+
+
+@partial(jax.jit, static_argnames="nnz")
+def _dirichlet_system(He, src, dst, keep, diag, unit, nnz):
     """System values with pinned rows: off-diagonals of pinned DOFs zeroed (``keep``), their diagonal
-    (``unit`` (n_sys,) mask over the ``diag`` slots) set to the mean |free diagonal|. Fixed shapes:
-    a new pinned set recompiles nothing."""
-    Ax = jnp.where(keep, _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest), 0.0)
+    (``unit`` (n_sys,) mask over the ``diag`` slots) set to the mean |free diagonal|. With
+    ``system="dirichlet"`` the shapes are fixed per mesh: a new pinned set recompiles nothing."""
+    Ax = jnp.where(keep, jax.ops.segment_sum(He.reshape(-1)[src], dst, num_segments=nnz), 0.0)
     d = jnp.abs(Ax[diag])
     n_free = jnp.sum(~unit)
     scale = jnp.where(n_free > 0, jnp.sum(jnp.where(unit, 0.0, d)) / jnp.maximum(n_free, 1), 1.0)
@@ -241,8 +251,8 @@ class _Problem:
         """(values (nnz_sys,) of the system matrix on the device, mean |free diagonal|): the free block
         exact (or projected), pinned rows identity-scaled."""
         t0 = time.perf_counter()
-        Ax, scale = _dirichlet_hessian(x, params, self.topo, self.src, self.dst, self.keep, self.diag, self.unit,
-                                       self.terms, project, self.sys.sel.size, self.rest)
+        He = _packed_hessians(x, params, self.topo, self.terms, project, self.rest)
+        Ax, scale = _dirichlet_system(He, self.src, self.dst, self.keep, self.diag, self.unit, self.sys.sel.size)
         Ax.block_until_ready()
         self.t["hessian"] += time.perf_counter() - t0
         return Ax, float(scale)
