@@ -69,6 +69,25 @@ def test_newton_system_is_the_exact_free_hessian(sheet, dome, system):
     assert np.all(A[rows] - np.diag(np.diag(A))[rows] == 0) and np.all(np.diag(A)[rows] > 0)
 
 
+def test_a_new_pinned_set_does_not_recompile_the_element_hessians():
+    """Contact events change the pinned set: with either system only the small scatter program
+    may be compiled again, never the element Hessians."""
+    from flexmold_jax.solve.newton import _packed_hessians
+
+    mesh = rectangle(0.2, 0.16, 12, 7)  # a size no other test uses: the first solve compiles
+    pinned = mesh.boundary_vertex
+    start = _packed_hessians._cache_size()
+    solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0)
+    before = _packed_hessians._cache_size()
+    assert before > start  # Newton assembles through it
+    for system in ("free", "dirichlet"):
+        more = pinned.copy()
+        more[np.argmin(np.linalg.norm(mesh.V_rest, axis=1))] = True  # pin the centre too
+        sol = solve_equilibrium(mesh, MAT, mesh.V_rest, more, p=-800.0, system=system)
+        assert sol.converged
+    assert _packed_hessians._cache_size() == before
+
+
 def test_ramped_and_unramped_solves_agree(sheet, dome):
     mesh, pinned = sheet
     sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, ramp=4)
