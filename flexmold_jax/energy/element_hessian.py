@@ -446,9 +446,10 @@ def rest_geometry_fast(topo: Topology, V_rest) -> FaceRest:
 
 def _chunk_hessians(xt, nbt, rt, params, terms, rest, packed):
     """One chunk: positions, flags (3, T, tile), rest positions or a FaceRest with
-    leaves (T, tile, ...) -> (T, tile, 3k, 3k), or (T, tile, 3k(3k+1)/2) if ``packed``. With bending the positions are in
-    the rotated per-edge layout (4, 3, 3, T, tile) (slot l, component, edge i),
-    else (3, 3, T, tile) (vertex, component)."""
+    leaves (T, tile, ...) -> (T, tile, 3k, 3k), or (T, tile, 3k(3k+1)/2) upper
+    triangles if ``packed``. With bending the positions are in the rotated per-edge
+    layout (4, 3, 3, T, tile) (slot l, component, edge i), else (3, 3, T, tile)
+    (vertex, component)."""
     n = 3 * terms.stencil_size
     one = params.material.h / params.material.h  # an exact 1.0 that XLA cannot fold
 

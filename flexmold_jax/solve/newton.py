@@ -166,11 +166,12 @@ def _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
 
 
 @partial(jax.jit, static_argnames="nnz")
-def _dirichlet_system(He, src, dst, keep, diag, unit, nnz):
-    """System values with pinned rows: off-diagonals of pinned DOFs zeroed (``keep``), their diagonal
-    (``unit`` (n_sys,) mask over the ``diag`` slots) set to the mean |free diagonal|. With
-    ``system="dirichlet"`` the shapes are fixed per mesh: a new pinned set recompiles nothing."""
-    Ax = jnp.where(keep, jax.ops.segment_sum(He.reshape(-1)[src], dst, num_segments=nnz), 0.0)
+def _system_values(He, src, dst, keep, diag, unit, nnz):
+    """The values Newton factors, from packed element blocks ``He``. Rows of pinned DOFs (only with
+    ``system="dirichlet"``) have their off-diagonals zeroed (``keep``) and their diagonal (``unit``
+    (n_sys,) mask over the ``diag`` slots) set to the mean |free diagonal|; there the shapes are
+    fixed per mesh, so a new pinned set recompiles nothing."""
+    Ax = jnp.where(keep, _scatter_packed(He, src, dst, nnz), 0.0)
     d = jnp.abs(Ax[diag])
     n_free = jnp.sum(~unit)
     scale = jnp.where(n_free > 0, jnp.sum(jnp.where(unit, 0.0, d)) / jnp.maximum(n_free, 1), 1.0)
@@ -208,9 +209,11 @@ class _IndefiniteStep(Exception):
 class _Problem:
     """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state).
 
-    Free-DOF vectors live on the host (numpy), so a new pinned set (a contact
-    event) recompiles nothing but a gather. The rest geometry of ``V_rest`` (n, 3)
-    is computed once: nothing is differentiated here.
+    Free-DOF vectors live on the host (numpy), and the element Hessians are
+    compiled once per mesh: a new pinned set (a contact event) recompiles nothing
+    with ``system="dirichlet"``, and only the small scatter program with "free".
+    The rest geometry of ``V_rest`` (n, 3) is computed once: nothing is
+    differentiated here.
     """
 
     def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions, V_rest):
@@ -252,7 +255,7 @@ class _Problem:
         exact (or projected), pinned rows identity-scaled."""
         t0 = time.perf_counter()
         He = _packed_hessians(x, params, self.topo, self.terms, project, self.rest)
-        Ax, scale = _dirichlet_system(He, self.src, self.dst, self.keep, self.diag, self.unit, self.sys.sel.size)
+        Ax, scale = _system_values(He, self.src, self.dst, self.keep, self.diag, self.unit, self.sys.sel.size)
         Ax.block_until_ready()
         self.t["hessian"] += time.perf_counter() - t0
         return Ax, float(scale)
