@@ -88,6 +88,34 @@ def test_a_new_pinned_set_does_not_recompile_the_element_hessians():
     assert _packed_hessians._cache_size() == before
 
 
+def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(sheet):
+    """A load sequence with a contact-like event (the centre pinned where it is), solved with and
+    without a carried factor: the same equilibria, fewer factorisations, some chord steps."""
+    from flexmold_jax.energy.api import shell_params
+    from flexmold_jax.energy.shell import terms_for
+    from flexmold_jax.solve import FactorReuse, NewtonOptions, newton_solve
+
+    mesh, pinned = sheet
+    centre = np.argmin(np.linalg.norm(mesh.V_rest, axis=1))
+    opts = NewtonOptions(ramp="none", system="dirichlet")
+    runs = {}
+    for reuse in (None, FactorReuse()):
+        x, pin, sols = mesh.V_rest.reshape(-1), pinned.copy(), []
+        for k, p in enumerate((-400.0, -450.0, -500.0, -550.0, -600.0)):
+            if k == 3:
+                pin[centre] = True
+            sol = newton_solve(mesh, shell_params(mesh, MAT, p, 9.81), terms_for(MAT, p, 9.81), x, pin, opts, reuse)
+            assert sol.converged, sol.status
+            x = sol.x.reshape(-1)
+            sols.append(sol)
+        runs["reuse" if reuse else "plain"] = sols
+    for a, b in zip(runs["plain"], runs["reuse"]):
+        assert np.abs(a.x - b.x).max() < 1e-10
+    count = lambda key, run: sum(s.stats[key] for s in runs[run])  # noqa: E731
+    assert count("factorizations", "reuse") < count("factorizations", "plain")
+    assert count("reused", "reuse") > 0 and count("reused", "plain") == 0
+
+
 def test_ramped_and_unramped_solves_agree(sheet, dome):
     mesh, pinned = sheet
     sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, ramp=4)

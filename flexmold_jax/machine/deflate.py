@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from ..energy.api import shell_params
 from ..energy.gravity import vertex_areas
 from ..energy.shell import terms_for
-from ..solve.newton import NewtonOptions, newton_solve
+from ..solve.newton import FactorReuse, NewtonOptions, newton_solve
 from ..solve.solution import Solution
 from .contact import project_to_pipes, segment_distances
 from .scene import MachineScene
@@ -130,6 +130,7 @@ class MachineRun:
         # round-off: contact is decided on positions accurate to ~1e-9 m anyway
         self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80,
                                    system="dirichlet", progress=False)
+        self.reuse = FactorReuse() if scene.contact.reuse_factor else None  # one factor for the whole run
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []
@@ -141,7 +142,7 @@ class MachineRun:
     def solve(self, x, p, pinned=None, loose=False) -> Solution:
         pinned = self.pinned if pinned is None else pinned
         return newton_solve(self.mesh, self.params(p), self.terms, np.reshape(x, -1), pinned,
-                            self.loose if loose else self.opts)
+                            self.loose if loose else self.opts, self.reuse)
 
     def distances(self, X):
         return segment_distances(X, self.segments, within=self.seg_radius.max() + 0.05)[0] - self.seg_radius.min()

@@ -220,6 +220,11 @@ class ContactConfig:
             settled and before the final pressure), N; a residual f moves the
             membrane by about f / (E h) ~ 3e-8 m at 1e-4 N, far below what
             changes a contact decision.
+        reuse_factor: carry the Cholesky factor across the loop's Newton solves
+            (chord steps while they contract the residual 4x, a new factorisation
+            otherwise; :class:`~flexmold_jax.solve.FactorReuse`). The default scene
+            then deflates in 140 s instead of 241 s, to the same contacts and
+            within 4e-8 m (``docs/machine.md``).
     """
 
     test: Literal["edge", "vertex"] = "edge"
@@ -227,6 +232,7 @@ class ContactConfig:
     tolerance: float = 0.0
     max_rounds: int = 60
     loose_tol: float = 1e-4
+    reuse_factor: bool = True
 
     def __post_init__(self):
         _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,

@@ -26,7 +26,7 @@ from ..mesh import Mesh
 from .linear import NotPositiveDefinite, solve_general, solve_spd
 from .solution import Solution, Status
 
-__all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions"]
+__all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions", "FactorReuse"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,24 @@ class NewtonOptions:
             raise ValueError(f"system must be 'free' or 'dirichlet', found {self.system!r}")
         if self.hessian not in ("exact", "projected"):
             raise ValueError(f"hessian must be 'exact' or 'projected', found {self.hessian!r}")
+
+
+@dataclass(eq=False)
+class FactorReuse:
+    """A Cholesky factor carried from one Newton solve to the next (chord steps), for a sequence
+    of nearby solves on one system, such as the contact loop's small load steps.
+
+    Pass the same instance to successive :func:`newton_solve` calls. A step first tries the
+    carried factor (a back-substitution: sparsax keeps the numeric factor of unchanged values).
+    It is kept while such steps are accepted in full and shrink the residual by at least
+    ``contraction``; otherwise the next step factors the current Hessian, which is then carried.
+    The equilibrium is the same (the stopping test is unchanged); only the path differs.
+    """
+
+    contraction: float = 0.25
+    values: object = None  # (nnz,) system values of the carried factor
+    system: object = None  # the FreeSystem they belong to
+    fresh: bool = False  # set when the next step must factor anew
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,7 +257,9 @@ class _Problem:
         self.skip_exact = False  # the last exact Hessian was indefinite: go straight to the projected one
         self.bisect_on_indefinite = False  # set by the driver while load bisections are still allowed
         self.t = dict(energy_grad=0.0, hessian=0.0, linear_solve=0.0, line_search=0.0)
-        self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0)
+        self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0, reused=0)
+        self.reuse = None  # a FactorReuse, set by newton_solve
+        self.reused = False  # the last step used the carried factor
 
     def value_grad(self, x, params):
         """(energy J, free gradient (n_free,) N, its inf-norm) at flat positions x (numpy)."""
@@ -265,10 +285,10 @@ class _Problem:
         out[self.free_pos] = b
         return out
 
-    def _solve(self, Ax, b):
+    def _solve(self, Ax, b, reused=False):
         t0 = time.perf_counter()
         try:
-            self.stats["factorizations"] += 1
+            self.stats["reused" if reused else "factorizations"] += 1
             return np.asarray(solve_spd(self.Ai, self.Aj, Ax, self._embed(b), self.opts.linear_solver))[self.free_pos]
         finally:
             self.t["linear_solve"] += time.perf_counter() - t0
@@ -276,12 +296,21 @@ class _Problem:
     def newton_step(self, x, params, gf):
         """A descent direction d (free DOFs) for the current iterate."""
         descent = lambda d: bool(np.all(np.isfinite(d))) and float(d @ gf) < 0
+        c = self.reuse
+        self.reused = c is not None and c.system is self.sys and not c.fresh
+        if self.reused:  # a chord step with the carried (positive definite) factor
+            d = self._solve(c.values, -gf, reused=True)
+            if descent(d):
+                return d
+            self.reused = False
         project = self.opts.hessian == "projected" or self.skip_exact
         Ax, scale = self.hessian(x, params, project)
         try:
             d = self._solve(Ax, -gf)
             if descent(d):
                 self.stats["projected"] += project and self.opts.hessian != "projected"
+                if c is not None:
+                    c.values, c.system, c.fresh = Ax, self.sys, False
                 return d
         except NotPositiveDefinite:
             pass
@@ -343,18 +372,20 @@ def _load_schedule(ramp):
 
 
 def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.ndarray,
-                 opts: NewtonOptions) -> Solution:
+                 opts: NewtonOptions, reuse: FactorReuse | None = None) -> Solution:
     """Newton on concrete inputs (the host-side driver behind :func:`solve_equilibrium`).
 
     Args:
         params: concrete :class:`ShellParams` (full load).
         x0: (3n,) start positions, m; pinned entries are the prescribed positions.
         pinned: (n,) bool mask.
+        reuse: optional :class:`FactorReuse` shared by a sequence of solves.
     """
     t_start = time.perf_counter()
     n = mesh.n_vertices
     x = np.array(x0, dtype=np.float64).reshape(-1)
     prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts, params.V_rest)
+    prob.reuse = reuse
     fractions = _load_schedule(opts.ramp)
     done, history, loads, iters, bisections = 0.0, [], [], 0, 0
     status = Status.CONVERGED
@@ -408,6 +439,8 @@ def _newton(prob: _Problem, x, params, history):
         E_new, gf_new, r_new = at_new
         if not (np.isfinite(E_new) and np.isfinite(r_new)):
             return x, Status.NONFINITE, E, r, k + 1
+        if prob.reused and (alpha < 1.0 or r_new > prob.reuse.contraction * r):
+            prob.reuse.fresh = True  # the carried factor has gone stale
         x, E, gf, r = x_new, E_new, gf_new, r_new
         if alpha == 1.0:
             prob.skip_exact = False  # a full step: near a minimum, try the exact Hessian again
