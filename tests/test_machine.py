@@ -41,6 +41,17 @@ def test_final_state_is_the_core_pinned_equilibrium(scene, result):
     assert sol.converged and np.abs(sol.x - result.x).max() < 1e-9
 
 
+def test_factor_reuse_gives_the_same_deflation(scene, result):
+    """contact.reuse_factor (chord steps with a carried factor): the same contact set and the same
+    membrane to well within 1e-6 m (the loose intermediate tolerance moves it by ~3e-8 m)."""
+    from dataclasses import replace
+
+    r = deflate(replace(scene, contact=replace(scene.contact, reuse_factor=True)))
+    assert np.array_equal(r.pinned, result.pinned) and np.array_equal(r.contact_curve, result.contact_curve)
+    assert np.abs(r.x - result.x).max() < 1e-6
+    assert r.solution.converged and len(r.steps) == len(result.steps)
+
+
 def test_mirror_symmetric_scene_gives_mirror_symmetric_membrane(scene, result):
     V = scene.mesh.V_rest
     key = {tuple(np.round(v, 9)): i for i, v in enumerate(V)}

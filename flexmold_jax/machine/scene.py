@@ -224,7 +224,9 @@ class ContactConfig:
             (chord steps while they contract the residual 4x, a new factorisation
             otherwise; :class:`~flexmold_jax.solve.FactorReuse`). The default scene
             then deflates in 140 s instead of 241 s, to the same contacts and
-            within 4e-8 m (``docs/machine.md``).
+            within 4e-8 m (``docs/machine.md``). Off by default: the inverse design
+            of the reachable test target amplifies those 4e-8 m into a different
+            design (verification at the design pose 1.39 mm instead of < 0.75 mm).
     """
 
     test: Literal["edge", "vertex"] = "edge"
@@ -232,7 +234,7 @@ class ContactConfig:
     tolerance: float = 0.0
     max_rounds: int = 60
     loose_tol: float = 1e-4
-    reuse_factor: bool = True
+    reuse_factor: bool = False
 
     def __post_init__(self):
         _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,
