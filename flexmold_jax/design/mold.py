@@ -71,6 +71,9 @@ from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
 __all__ = ["DesignOptions", "MoldDesign", "design_mold", "initial_design", "optimize_supports"]
 
 
+CONTACT_MOTIONS = ("rigid", "normal", "hybrid")  # DesignOptions.contact_motion: the contact_follow models
+
+
 @dataclass(frozen=True)
 class DesignOptions:
     """Options of :func:`design_mold` (validated on construction).
@@ -171,8 +174,8 @@ class DesignOptions:
         need(self.optimizer in ("gauss-newton", "gradient", "lbfgs", "adam"),
              f"optimizer must be 'gauss-newton', 'gradient', 'lbfgs' or 'adam', found {self.optimizer!r}")
         need(self.learning_rate > 0, f"learning_rate must be positive, found {self.learning_rate}")
-        need(self.contact_motion in ("rigid", "normal", "hybrid"),
-             f"contact_motion must be 'rigid', 'normal' or 'hybrid', found {self.contact_motion!r}")
+        need(self.contact_motion in CONTACT_MOTIONS,
+             f"contact_motion must be one of {CONTACT_MOTIONS}, found {self.contact_motion!r}")
         need(self.curve_directions in ("normal", "plane"),
              f"curve_directions must be 'normal' or 'plane', found {self.curve_directions!r}")
         need(self.parametrization in ("curve", "vertex"),
@@ -276,6 +279,8 @@ def contact_follow(normals, model: str) -> np.ndarray:
             "hybrid" (e_y e_y^T + n n^T (I - e_y e_y^T): the vertical part is carried, the
             horizontal part moves the vertex along its normal only).
     """
+    if model not in CONTACT_MOTIONS:
+        raise ValueError(f"contact_motion must be one of {CONTACT_MOTIONS}, found {model!r}")
     n = np.asarray(normals, dtype=float)
     if model == "rigid":
         return np.broadcast_to(np.eye(3), (n.shape[0], 3, 3)).copy()
@@ -283,8 +288,6 @@ def contact_follow(normals, model: str) -> np.ndarray:
     if model == "hybrid":
         P[:, :, 1] = 0.0
         P[:, 1, 1] += 1.0
-    elif model != "normal":
-        raise ValueError(f"contact_motion must be 'rigid', 'normal' or 'hybrid', found {model!r}")
     return P
 
 
