@@ -30,18 +30,14 @@ from flexmold_jax.energy.api import _flat, shell_params, topology
 from flexmold_jax.energy.shell import terms_for
 from flexmold_jax.output import write_json
 from flexmold_jax.solve.newton import _energy, _Problem, _system_hessian, _value_and_grad, NewtonOptions
+from timing import timed
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _median_time(fn, repeats=5):
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+    jax.block_until_ready(fn())  # compile
+    return timed(fn, repeats)[1]
 
 
 def bench_sheet(n_side: int) -> dict:
@@ -91,12 +87,7 @@ def bench_reference(ref_dir: Path, repeats: int = 3) -> list:
         mat = fm.Material(float(d["E"]), float(d["nu"]), float(d["h"]), float(d["rho"]))
         args = (mesh, mat, d["V_init"], d["pinned"], float(d["p"]), float(d["g"]))
         fm.solve_equilibrium(*args)  # compile
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            sol = fm.solve_equilibrium(*args)
-            times.append(time.perf_counter() - t0)
-        t = float(np.median(times))
+        sol, t, times = timed(lambda: fm.solve_equilibrium(*args), repeats)
         ref_t, ref_it = float(d["solve_time_s"]), int(d["iterations"])
         out.append(dict(case=f.stem, n_vertices=mesh.n_vertices, converged=sol.converged,
                         max_abs_dev_m=float(np.abs(sol.x - d["V"]).max()), residual_n=sol.residual,

@@ -30,17 +30,9 @@ from flexmold_jax.machine import interior_problem, solve_interior
 from flexmold_jax.machine.deflate import panel_load
 from flexmold_jax.output import write_json
 from resolution import default_run
+from timing import timed
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _median(fn, repeats):
-    out, ts = None, []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return out, float(np.median(ts))
 
 
 def main():
@@ -74,8 +66,8 @@ def main():
                                             load=load)
         inner = lambda: solve_interior(prob, mat, x0, p, scene.gravity, bending=scene.bending, load=load)
         full(), inner()  # compile
-        s_full, t_full = _median(full, args.repeats)
-        s_in, t_in = _median(inner, args.repeats)
+        s_full, t_full, _ = timed(full, args.repeats)
+        s_in, t_in, _ = timed(inner, args.repeats)
         assert s_full.converged and s_in.converged, (s_full.status, s_in.status)
         diff = float(np.linalg.norm(s_full.x[inside] - s_in.x[inside], axis=1).max())
         moved = float(np.linalg.norm(s_full.x[inside] - x0[inside], axis=1).max())

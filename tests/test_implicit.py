@@ -127,9 +127,10 @@ def test_factorisation_is_computed_once_and_reused(setup):
 
     J = jax.jacrev(x_of)(P0)  # 3n cotangents, all through one factor
     sol = sol_holder["s"]
-    newton = sparsax.factorization_count() - c0 - 1  # minus the one at the solution
+    # the backward pass factors the Hessian at the solution once (Newton's own count is CHOLMOD's too)
+    backward = sparsax.factorization_count() - c0 - sol.stats["factorizations"]
     assert sol.stable is True
-    assert newton == sol.stats["factorizations"], (newton, sol.stats)
+    assert backward == 1, (backward, sol.stats)
     c1 = sparsax.factorization_count()
     S = sensitivity_matrix(sol)  # many right-hand sides, same factor
     assert sparsax.factorization_count() == c1

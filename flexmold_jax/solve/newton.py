@@ -17,6 +17,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+import sparsax
 
 from ..energy.api import topology
 from ..energy.element_hessian import element_hessians_fast
@@ -286,11 +287,18 @@ class _Problem:
         return out
 
     def _solve(self, Ax, b, reused=False):
-        t0 = time.perf_counter()
+        """Solve with the system values ``Ax``. With CHOLMOD, ``stats`` counts what sparsax really did: a
+        solve whose values were already factored (a chord step, unless the factor was evicted from
+        sparsax's cache) counts under "reused", one that factored under "factorizations"."""
+        t0, n0, failed = time.perf_counter(), sparsax.factorization_count(), True
         try:
-            self.stats["reused" if reused else "factorizations"] += 1
-            return np.asarray(solve_spd(self.Ai, self.Aj, Ax, self._embed(b), self.opts.linear_solver))[self.free_pos]
-        finally:
+            d = np.asarray(solve_spd(self.Ai, self.Aj, Ax, self._embed(b), self.opts.linear_solver))[self.free_pos]
+            failed = False
+            return d
+        finally:  # (a failed Cholesky is a factorisation attempt)
+            cholmod = self.opts.linear_solver == "cholmod"
+            factored = failed or (sparsax.factorization_count() > n0 if cholmod else not reused)
+            self.stats["factorizations" if factored else "reused"] += 1
             self.t["linear_solve"] += time.perf_counter() - t0
 
     def newton_step(self, x, params, gf):

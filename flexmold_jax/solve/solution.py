@@ -49,7 +49,8 @@ class Solution:
         load_steps: pressures, Pa, of the load steps that were solved.
         timings: seconds per phase (``energy_grad``, ``hessian``, ``linear_solve``,
             ``line_search``, ``total``).
-        stats: counts (``factorizations``, ``projected``, ``shifted``, ``lu_fallbacks``).
+        stats: counts (``factorizations``: numeric factorisations, as CHOLMOD reports them;
+            ``reused``: solves with a factor already computed; ``projected``, ``shifted``, ``lu_fallbacks``).
         stable: whether the exact free Hessian at ``x`` is positive definite (a
             stable equilibrium; derivatives then use its Cholesky factor, else LU);
             None when not checked (checked whenever derivatives are taken, or
