@@ -18,7 +18,12 @@ the frozen-contact prediction of each model of how the stuck vertices follow
 * ``normal``: each moves along its own pipe normal n by n.delta (no sliding on the pipe);
 * ``hybrid``: the vertical part of delta is carried rigidly, the horizontal part as ``normal``;
 * ``hybrid_m`` (benchmark only): as ``hybrid`` with the mean pipe normal of the board's contact
-  band in place of the vertical.
+  band in place of the vertical;
+* ``rigid_slide``, ``normal_slide`` (benchmark only): as ``rigid`` / ``normal``, and the stuck
+  material itself shifts with the board: the rest positions of the stuck vertices move by
+  ``kappa`` times the horizontal part of delta (kappa = 1 and 0.5), as if fresh material stuck
+  on the side the board moved toward (the membrane's rest shape is differentiable, so such a
+  model could be optimised through).
 
 Writes benchmarks/results/contact_motion.json (mean panel displacement, and the
 mean and max distance between prediction and truth, mm).
@@ -43,10 +48,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def follow(n, delta, mbar):
-    """Displacements (k, 3) of the k stuck vertices with pipe normals n (k, 3) under each model."""
+    """Per model: displacements (k, 3) of the k stuck vertices with pipe normals n (k, 3), and the
+    shift (3,) of their rest positions."""
     out = {model: contact_follow(n, model) @ delta for model in ("rigid", "normal", "hybrid")}
     carried = (mbar @ delta) * mbar  # "hybrid" about the mean band normal instead of the vertical
     out["hybrid_m"] = carried + contact_follow(n, "normal") @ (delta - carried)
+    out = {model: (u, np.zeros(3)) for model, u in out.items()}
+    horizontal = delta * np.array([1.0, 0.0, 1.0])
+    out["rigid_slide"] = (out["rigid"][0], horizontal)
+    out["normal_slide"] = (out["normal"][0], 0.5 * horizontal)
     return out
 
 
@@ -81,10 +91,12 @@ def main():
         row = dict(deflation_s=float(truth["time"]), true_mean_mm=float(np.linalg.norm(true[panel], axis=1).mean() * 1e3),
                    true_dy_mm=float(true[panel][:, 1].mean() * 1e3),
                    contact_changes=int((np.asarray(truth["contact"]) != np.asarray(base.contact)).sum()), models={})
-        for model, u in follow(n, delta, mbar).items():
-            xs = x0.copy()
+        for model, (u, shift) in follow(n, delta, mbar).items():
+            xs, rest = x0.copy(), mesh.V_rest.copy()
             xs[board] += u
-            sol = fm.solve_equilibrium(mesh, mat, xs, pinned, scene.pressure, scene.gravity, load=load, throw=True)
+            rest[board] += shift
+            sol = fm.solve_equilibrium(mesh.with_rest(rest), mat, xs, pinned, scene.pressure, scene.gravity,
+                                       load=load, throw=True)
             pred = sol.x - x0
             e = np.linalg.norm(pred[panel] - true[panel], axis=1) * 1e3
             row["models"][model] = dict(pred_dy_mm=float(pred[panel][:, 1].mean() * 1e3), err_mean_mm=float(e.mean()),
