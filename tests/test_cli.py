@@ -154,11 +154,12 @@ def test_machine_config_mirrors_machine_scene():
 def test_design_options_follow_design_options_fields(tmp_path):
     p = tmp_path / "d.toml"
     p.write_text('[panel]\nname = "TP3"\n[design]\nh0 = 0.04\np_bounds = [-2500, -300]\nicp_dofs = "full"\n'
-                 '[design.weingarten]\nmax_iter = 7\nn_ctrl = [9, 9]\n[machine]\nbending = false\n'
+                 'trust_radius = 0.001\n[design.weingarten]\nmax_iter = 7\nn_ctrl = [9, 9]\n[machine]\nbending = false\n'
                  '[machine.membrane]\nedge = 0.02\n[out]\nfigures = false\n')
     cfg = experiment.load_design_config(p)
     assert cfg.design.h0 == 0.04 and cfg.design.p_bounds == (-2500.0, -300.0) and cfg.design.icp_dofs == "full"
     assert cfg.design.weingarten.max_iter == 7 and cfg.design.weingarten.n_ctrl == (9, 9)
+    assert cfg.design.trust_radius == 0.001
     assert cfg.machine.scene().bending is False and cfg.out.figures is False
 
 
@@ -170,6 +171,7 @@ BAD = {
     "bad_value": ('[panel]\nname = "TP1"\n[machine.membrane]\nedge = -0.01\n', ["bad.toml.machine.membrane", "edge"]),
     "bad_type": ('[panel]\nname = "TP1"\n[design]\nmax_steps = "ten"\n', ["bad.toml.design.max_steps", "integer"]),
     "bad_design_value": ('[panel]\nname = "TP1"\n[design]\nsmoothing = -1.0\n', ["bad.toml.design", "smoothing"]),
+    "bad_trust_radius": ('[panel]\nname = "TP1"\n[design]\ntrust_radius = -0.001\n', ["bad.toml.design", "trust_radius"]),
     "bad_h0": ('[panel]\nname = "TP1"\n[design]\nh0 = "high"\n', ["bad.toml.design.h0", "eq7"]),
     "bad_pressure": ('[panel]\nname = "TP1"\n[machine]\npressure = 500.0\n', ["bad.toml.machine", "pressure"]),
     "unknown_panel": ('[panel]\nname = "TP9"\n', ["bad.toml.panel", "TP9"]),

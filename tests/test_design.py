@@ -2,18 +2,21 @@
 
 A reachable target is a membrane the machine itself made: deflate with known
 supports, crop the panel region, and express it in a panel frame moved by a
-known pose. Starting from boards lifted or lowered by up to 0.8 mm, the design
-must bring the membrane within 0.01 mm of the target, and the re-simulation
-from scratch with the extracted boards must reproduce it. Pose and pressure
-are held at their true values here: tilting the panel and tilting the boards,
-or lifting all four boards and changing p, trade off against each other (ICP
-on its own is tested in test_icp.py).
+known pose. Starting from boards lifted or lowered by up to 0.8 mm:
 
-The boards themselves are recovered only to a few tenths of a millimetre: a
-board moved along the membrane's tangent plane where the membrane leaves it
-changes the interior by far less than it moves (a near-null direction of the
-forward map), so the recovered curves are only bounded here (2.5 mm), and the
-closing measure is the re-simulated membrane.
+* the frozen-contact loop on its own (one round, no re-simulation) must bring its
+  model of the membrane within 0.01 mm of the target;
+* with a trust radius (``DesignOptions.trust_radius``), rounds that each end in a
+  re-simulation from scratch must bring the machine itself close to the target, and
+  within 0.1 mm of what the loop believed.
+
+Pose and pressure are held at their true values here: tilting the panel and tilting the
+boards, or lifting all four boards and changing p, trade off against each other (ICP on
+its own is tested in test_icp.py).
+
+The boards themselves are not recovered: a board moved along the membrane's tangent plane
+where the membrane leaves it changes the interior by far less than it moves (a near-null
+direction of the forward map), so the closing measure is the re-simulated membrane.
 """
 import dataclasses
 
@@ -24,9 +27,12 @@ from flexmold_jax.design.icp import rotation_exp
 from flexmold_jax.design.mold import DesignOptions, optimize_supports
 from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
 
+GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
+
 
 @pytest.fixture(scope="module")
 def reachable():
+    """(true scene, start scene with wrong boards, target)."""
     # boards 15 mm short of the corners: each moves on its own (with the closed frame the boards
     # drift along the near-null direction below until neighbours cross, and the re-simulation
     # rejects the scene)
@@ -40,53 +46,69 @@ def reachable():
     lifts = (0.0008, -0.0005, 0.0004, 0.0)
     wrong = tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
                   for s, d in zip(scene.supports, lifts))
-    start = dataclasses.replace(scene, supports=wrong)
-    opts = DesignOptions(max_steps=6, rounds=2, verify=True, optimize_pressure=False, icp=False, rel_tol=1e-4,
-                         optimizer="gauss-newton")
-    design = optimize_supports(start, Target(y, R_true, t_true), opts)
-    return scene, truth, design, R_true, t_true
+    return scene, dataclasses.replace(scene, supports=wrong), Target(y, R_true, t_true)
 
 
-def test_reachable_target_is_matched(reachable):
-    design = reachable[2]
-    assert design.metrics["initial"]["mae_mm"] > 0.1  # the perturbed start is far off
-    assert design.metrics["optimized"]["mae_mm"] < 0.01
+@pytest.fixture(scope="module")
+def frozen(reachable):
+    _, start, target = reachable
+    return optimize_supports(start, target, DesignOptions(rounds=1, verify=False, **GN))
 
 
-def test_reachable_design_verifies_in_the_machine(reachable):
-    design = reachable[2]
-    # The re-simulation with the extracted boards must be far better than the start and within
-    # 0.25 mm of the target. The issue's 0.1 mm (verified against optimised) is NOT met on this
-    # coarse, unbanded CI mesh with the converged contact settings (path projection, 0.3 mm
-    # penetration): measured 0.205 mm against 0.003 mm optimised (session 2, with radial
-    # projection and 1.5 mm steps: 0.097 mm). The boards drift along the near-null direction
-    # described above (session 2: 2.0 mm after two rounds; now 4-9 mm, see the xfail below).
-    ver, fixed = (design.metrics[k]["mae_mm"] for k in ("verification", "verification_fixed_pose"))
-    assert ver < 0.25 and ver < 0.5 * design.metrics["initial"]["mae_mm"]
+@pytest.fixture(scope="module")
+def trusted(reachable):
+    _, start, target = reachable
+    return optimize_supports(start, target, DesignOptions(rounds=4, trust_radius=1e-3, verify=True, **GN))
+
+
+def test_reachable_target_is_matched_by_the_frozen_model(frozen):
+    assert frozen.metrics["initial"]["mae_mm"] > 0.1  # the perturbed start is far off
+    assert frozen.metrics["optimized"]["mae_mm"] < 0.01  # measured 0.0004 mm
+    assert frozen.verification is None and "verification" not in frozen.metrics
+
+
+def test_reachable_design_verifies_in_the_machine(trusted):
+    # The re-simulation with the extracted boards must be close to the target and within 0.1 mm
+    # of the loop's own (frozen-contact) result: measured 0.051 mm verified, 0.066 mm optimised,
+    # after 4 rounds with a 1 mm trust radius. Without the trust radius (2 rounds, as before
+    # session 6) the boards drifted 4-9 mm along the near-null direction and the machine
+    # verified at 0.205 mm (0.519 mm at the design's pose) against 0.003 mm optimised.
+    ver, opt, fixed = (trusted.metrics[k]["mae_mm"] for k in ("verification", "optimized", "verification_fixed_pose"))
+    assert ver < 0.1 and abs(ver - opt) < 0.1
+    assert fixed < 0.3  # measured 0.155 mm
     # keep_best: the design returned is the round whose re-simulation verified best
-    verified = [r["verification"]["mae_mm"] for r in design.rounds]
-    assert len(verified) == 2 and design.chosen_round == int(np.argmin(verified))
-    assert design.metrics["verification"] is design.rounds[design.chosen_round]["verification"]
-    assert fixed < 0.75  # measured 0.519 (session 2: 0.31)
+    verified = [r["verification"]["mae_mm"] for r in trusted.rounds]
+    assert len(verified) == 4 and trusted.chosen_round == int(np.argmin(verified))
+    assert trusted.metrics["verification"] is trusted.rounds[trusted.chosen_round]["verification"]
+    assert verified[-1] < 0.5 * verified[0]  # the machine-in-the-loop rounds improve on the first
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 acceptance not met: the boards drift 4-9 mm along the near-null "
-                                       "direction on this mesh (session 2: up to 2 mm)")
-def test_reachable_boards_are_recovered_within_0_1_mm(reachable):
+def test_trust_radius_bounds_the_boards(reachable, trusted):
+    """Each round moves every centerline node at most the trust radius from where the round
+    started, so after 4 rounds no node is farther than 4 mm from the start's."""
+    _, start, _ = reachable
+    for c, s in zip(trusted.curves, start.supports):
+        assert c.shape == s.array.shape  # curve mode: the nodes are the polyline's points
+        assert np.linalg.norm(c - s.array, axis=1).max() <= 4e-3 * (1 + 1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 7 acceptance not met: the re-simulated membrane matches, but the boards "
+                                       "drift 3-4 mm along the near-null direction (session 6, trust radius 1 mm)")
+def test_reachable_boards_are_recovered_within_0_1_mm(reachable, trusted):
     from flexmold_jax.design.curves import arc_parameter
 
-    scene, _, design, _, _ = reachable
+    scene = reachable[0]
     drift = [float(np.linalg.norm(c - arc_parameter(s.array, c)[1], axis=1).max())
-             for c, s in zip(design.curves, scene.supports)]
+             for c, s in zip(trusted.curves, scene.supports)]
     assert max(drift) < 1e-4, drift
 
 
-def test_objective_decreases_monotonically(reachable):
-    history = reachable[2].history
-    for r in {h["round"] for h in history}:  # each round restarts from the re-simulated machine state
-        D = [h["D"] for h in history if h["round"] == r]
-        assert len(D) >= 2
-        assert np.all(np.diff(D) < 0), (r, D)
+def test_objective_decreases_monotonically(frozen, trusted):
+    for design in (frozen, trusted):
+        for r in {h["round"] for h in design.history}:  # each round restarts from a re-simulated machine state
+            D = [h["D"] for h in design.history if h["round"] == r]
+            assert len(D) >= 2
+            assert np.all(np.diff(D) < 0), (r, D)
 
 
 def test_contact_follow_maps():
@@ -105,3 +127,34 @@ def test_contact_follow_maps():
     assert np.allclose(hybrid @ (up + side), up + (n @ side)[:, None] * n)
     with pytest.raises(ValueError, match="contact_motion"):
         contact_follow(n, "sliding")
+
+
+def test_trust_radius_bounds_every_node_and_keeps_small_steps():
+    """Whatever steps are proposed, no centerline node leaves the ball of the trust radius around
+    the round's start; a step that stays inside it is taken unchanged."""
+    import scipy.sparse as sp
+
+    from flexmold_jax.design.mold import _Loop
+
+    rng = np.random.default_rng(5)
+    loop = _Loop.__new__(_Loop)  # the host-side state _try needs, without a machine run
+    loop.opts, loop.radius = DesignOptions(trust_radius=1e-3), 1e-3
+    loop.nodes0 = rng.normal(size=(12, 3))
+    loop.nodes = loop.nodes0.copy()
+    loop.x, loop.dof_index, loop.B = np.zeros((4, 3)), np.arange(0), sp.csr_matrix((0, 36))
+    loop.relax, loop.objective = (lambda x: x), (lambda x: 0.0)
+    small = rng.normal(size=(12, 3)) * 1e-4
+    assert loop._try(small, 1.0) == 0.0
+    assert np.array_equal(loop.nodes, loop.nodes0 + small)
+    for _ in range(30):
+        loop._try(rng.normal(size=(12, 3)) * 2e-3, 1.0)
+        assert np.linalg.norm(loop.nodes - loop.nodes0, axis=1).max() <= 1e-3 * (1 + 1e-12)
+    assert np.linalg.norm(loop.nodes - loop.nodes0, axis=1).max() > 0.99e-3  # the bound is reached
+
+
+@pytest.mark.parametrize("bad, match", [(dict(trust_radius=0.0), "trust_radius"),
+                                        (dict(trust_radius=-1e-3), "trust_radius"),
+                                        (dict(trust_radius=1e-3, parametrization="vertex"), "curve")])
+def test_trust_radius_rejects_bad_values(bad, match):
+    with pytest.raises(ValueError, match=match):
+        DesignOptions(**bad)

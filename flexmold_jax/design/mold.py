@@ -81,7 +81,8 @@ class DesignOptions:
     Attributes:
         max_steps: local-global iterations per round at most.
         rounds: design rounds; each ends with the verification re-simulation, and
-            the next round starts from that re-simulated machine state.
+            the next round starts from that re-simulated machine state (with a
+            ``trust_radius``: from the best round's, when this one verified worse).
         keep_best: return the round whose re-simulation (verification MAE) is best,
             not simply the last one (with ``verify``; every round stays in ``rounds``).
         optimizer: "gradient" (default): the paper's smoothed gradient descent
@@ -117,6 +118,11 @@ class DesignOptions:
             to the centerline; "normal": only the mean pipe normal of each node's
             contact band (toward the membrane), one DOF per node. On the reachable
             test target, "normal" verified worse (0.54 vs 0.31 mm at fixed pose).
+        trust_radius: how far, m, any centerline node may move from where its round
+            started (None: no limit; curve mode). The frozen-contact model is trusted
+            only this far. A round whose re-simulation verifies worse than the best round
+            so far is discarded: the next round restarts from the best round's machine
+            state with the radius halved (a trust-region method, the machine as the truth).
         rel_tol: stop when a step lowers D by less than this share.
         step_length: the first global step moves the design vertices by at most this, m.
         max_halvings: backtracking halvings of a step before the loop stops.
@@ -145,6 +151,7 @@ class DesignOptions:
     parametrization: str = "curve"
     contact_motion: str = "rigid"
     curve_directions: str = "plane"
+    trust_radius: float | None = None
     rel_tol: float = 1e-3
     step_length: float = 1e-3
     max_halvings: int = 6
@@ -181,6 +188,10 @@ class DesignOptions:
         need(self.parametrization in ("curve", "vertex"),
              f"parametrization must be 'curve' or 'vertex', found {self.parametrization!r}")
         need(self.rel_tol >= 0 and self.step_length > 0, "rel_tol >= 0 and step_length > 0 required")
+        need(self.trust_radius is None or (isinstance(self.trust_radius, (int, float)) and self.trust_radius > 0),
+             f"trust_radius must be None or a positive length in m, found {self.trust_radius!r}")
+        need(self.trust_radius is None or self.parametrization == "curve",
+             "trust_radius needs parametrization = 'curve' (it bounds the centerline nodes)")
         need(self.smoothing >= 0 and self.curve_smoothing >= 0, "smoothing and curve_smoothing must be >= 0")
         need(self.h0 == "eq7" or (isinstance(self.h0, (int, float)) and np.isfinite(self.h0)),
              f"h0 must be 'eq7' or a height in m, found {self.h0!r}")
@@ -314,11 +325,13 @@ class _Loop:
     """Host-side state of the local-global loop on one deflated membrane.
 
     ``x, pinned, curve, p``: the deflated state the round starts from (contact
-    set, pipe normals and foot points are taken from it).
+    set, pipe normals and foot points are taken from it). ``radius``: the trust
+    radius of the centerline nodes around the scene's own, m (None: no limit).
     """
 
-    def __init__(self, scene: MachineScene, x, pinned, curve, p, target: Target, opts: DesignOptions):
-        self.scene, self.opts = scene, opts
+    def __init__(self, scene: MachineScene, x, pinned, curve, p, target: Target, opts: DesignOptions,
+                 radius=None):
+        self.scene, self.opts, self.radius = scene, opts, radius
         self.mesh, self.F = scene.mesh, scene.mesh.F
         self.mat = scene.material_model
         self.load = panel_load(scene)
@@ -354,6 +367,7 @@ class _Loop:
             # design DOFs: displacements of the curves' nodes; each design vertex moves
             # with its pipe's cross-section (piecewise-linear in arc length)
             self.nodes, self.node_ids, chain = _curve_nodes(curves)
+            self.nodes0 = self.nodes.copy()
             self.A = _interpolation(curves, self.node_ids, self.curve[self.dof_index], self.arc[self.dof_index],
                                     self.nodes.shape[0])
             L = ring_laplacian(chain, self.nodes.shape[0], X=self.nodes, units="metric")
@@ -484,7 +498,13 @@ class _Loop:
         return np.einsum("nij,nkj,nk->ni", self.basis, self.basis, V)
 
     def _try(self, delta, D0):
-        """Move the design by ``delta`` (design DOFs, (N, 3)), relax; keep it if D drops below D0."""
+        """Move the design by ``delta`` (design DOFs, (N, 3)), relax; keep it if D drops below D0.
+
+        With a trust radius, each node's displacement from the round's start is first clipped to it."""
+        if self.radius is not None:
+            off = self.nodes + delta - self.nodes0
+            norm = np.linalg.norm(off, axis=1, keepdims=True)
+            delta = off * np.minimum(1.0, self.radius / np.maximum(norm, 1e-300)) - (self.nodes - self.nodes0)
         x = self.x.copy()
         x[self.dof_index] += self._move(delta)
         x = self.relax(x)
@@ -652,12 +672,14 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     t1 = time.perf_counter()
     if saved is None:
         first = deflate(scene0, p=scene.pressure, progress=opts.progress)
-        loop = _Loop(scene0, first.x, first.pinned, first.contact_curve, first.pressure, target, opts)
+        loop = _Loop(scene0, first.x, first.pinned, first.contact_curve, first.pressure, target, opts,
+                     opts.trust_radius)
         if opts.icp:
             loop.icp()
         if opts.optimize_pressure:
             loop.optimal_pressure()
         state = dict(round=0, step=0, eta=None, history=[], metrics={"initial": metric(loop.x, loop.target)},
+                     radius=opts.trust_radius,
                      start=(loop.x.copy(), loop.pinned, loop.curve, loop.p))
         state["history"].append(dict(round=0, step=0, D=loop.objective(), eta=0.0, halvings=0,
                                      pose=_pose(loop.target), mae_mm=state["metrics"]["initial"]["mae_mm"],
@@ -734,24 +756,33 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                                                    verification=state["metrics"]["verification"]))
         timings["verify"] += time.perf_counter() - t4
         mae = state["metrics"]["verification"]["mae_mm"]
-        if best is None or not opts.keep_best or mae < best["mae"]:
-            best = dict(mae=mae, **outcome())
+        last = dict(mae=mae, **outcome())
+        improved = best is None or mae < best["mae"]
+        if improved:
+            best = last
         if state["round"] + 1 >= opts.rounds:
             break
-        # next round: continue from the machine's own state with the extracted pipes
-        state.update(round=state["round"] + 1, step=0, eta=None,
-                     start=(verification.x, verification.pinned, verification.contact_curve, loop.p))
-        loop = _Loop(final_scene, verification.x, verification.pinned, verification.contact_curve, loop.p,
-                     loop.target.with_pose(res.R, res.t), opts)
-        scene0 = final_scene
+        # next round: continue from the machine's own state with the extracted pipes; with a trust
+        # radius, a round that verified worse is discarded (restart from the best one, radius halved)
+        radius = state.get("radius")
+        src = last
+        if radius is not None and not improved:
+            radius, src = 0.5 * radius, best
+        ver = src["verification"]
+        state.update(round=state["round"] + 1, step=0, eta=None, radius=radius,
+                     start=(ver.x, ver.pinned, ver.contact_curve, src["p"]))
+        loop = _Loop(src["scene"], ver.x, ver.pinned, ver.contact_curve, src["p"], src["target"].with_pose(*src["vpose"]),
+                     opts, radius)
+        scene0 = src["scene"]
     bar.close()
     timings["total"] = time.perf_counter() - t0
     if best is None:  # no verification: the last round
-        best = outcome()
-    tg = best["target"]
-    return MoldDesign(best["curves"], best["p"], tg.R, tg.t, best["scene"], best["x"], best["metrics"],
-                      tuple(state["history"]), tuple(snapshots), timings, None, None, best["verification"], tg,
-                      h_start, float("nan"), tuple(state.get("rounds", ())), best["vpose"], best["round"])
+        best = last = outcome()
+    out = best if opts.keep_best else last
+    tg = out["target"]
+    return MoldDesign(out["curves"], out["p"], tg.R, tg.t, out["scene"], out["x"], out["metrics"],
+                      tuple(state["history"]), tuple(snapshots), timings, None, None, out["verification"], tg,
+                      h_start, float("nan"), tuple(state.get("rounds", ())), out["vpose"], out["round"])
 
 
 def _optax(opts: DesignOptions):
@@ -770,7 +801,7 @@ def _save_checkpoint(path, state, loop: _Loop, snapshots):
 
     x0, pinned, curve, p = state["start"]
     meta = dict(round=state["round"], step=state["step"], eta=state["eta"], history=state["history"],
-                metrics=state["metrics"], rounds=state.get("rounds", []), p=loop.p,
+                metrics=state["metrics"], rounds=state.get("rounds", []), p=loop.p, radius=state.get("radius"),
                 R=np.asarray(loop.target.R).tolist(), t=np.asarray(loop.target.t).tolist(),
                 n_curves=len(loop.scene.supports))
     arrays = {f"support_{i}": s.array for i, s in enumerate(loop.scene.supports)}
@@ -800,12 +831,12 @@ def _restore(saved, scene0, target, opts):
     scene = dataclasses.replace(scene0, supports=_supports([saved[f"support_{i}"] for i in range(meta["n_curves"])],
                                                            scene0.supports[0].radius))
     loop = _Loop(scene, saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"],
-                 target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts)
+                 target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts, meta.get("radius"))
     loop.x = saved["x"].copy()
     if "nodes" in saved:
         loop.nodes = saved["nodes"].copy()
     state = dict(round=meta["round"], step=meta["step"], eta=meta["eta"], history=meta["history"],
-                 metrics=meta["metrics"], rounds=meta["rounds"],
+                 metrics=meta["metrics"], rounds=meta["rounds"], radius=meta.get("radius"),
                  start=(saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"]))
     return state, loop, list(saved["snapshots"])
 

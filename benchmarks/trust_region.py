@@ -1,0 +1,79 @@
+"""The trust radius on a reachable target: does the machine verify what the loop believes?
+
+    python benchmarks/trust_region.py [--out benchmarks/results/trust_region.json]
+
+The reachable problem of tests/test_design.py: the default scene on its coarse CI mesh (20 mm,
+no bands), boards 15 mm short of the corners; the target is the machine's own membrane, moved
+by a known pose; the design starts from boards lifted or lowered by up to 0.8 mm, pose and
+pressure held. Gauss-Newton, 6 steps per round. Variants: no trust radius (2 rounds, the
+default) and trust radii of 0.5, 1 and 2 mm over 4 or 8 rounds. Each round ends with a
+re-simulation from scratch; a round that verifies worse than the best so far is discarded
+and the next restarts from the best with the radius halved (``DesignOptions.trust_radius``).
+
+Reported per variant: per round the optimised (frozen-contact) and verified (re-simulated) MAE,
+the round returned, its verification at the design's pose, how far the boards end from the
+true ones (max node distance, mm), and the time.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexmold_jax.design.curves import arc_parameter
+from flexmold_jax.design.icp import rotation_exp
+from flexmold_jax.design.mold import DesignOptions, optimize_supports
+from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
+from flexmold_jax.output import write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
+VARIANTS = {
+    "none, 2 rounds": dict(rounds=2),
+    "1 mm, 4 rounds": dict(rounds=4, trust_radius=1e-3),
+    "1 mm, 8 rounds": dict(rounds=8, trust_radius=1e-3),
+    "2 mm, 4 rounds": dict(rounds=4, trust_radius=2e-3),
+    "0.5 mm, 8 rounds": dict(rounds=8, trust_radius=5e-4),
+}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "trust_region.json")
+    args = ap.parse_args()
+    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
+                          supports=square_supports(corner_gap=0.015))  # as in tests/test_design.py
+    truth = deflate(scene)
+    inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
+    R, t = rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0])
+    target = Target((truth.x[inside] - t) @ R, R, t)
+    lifts = (0.0008, -0.0005, 0.0004, 0.0)
+    start = dataclasses.replace(scene, supports=tuple(
+        Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius) for s, d in zip(scene.supports, lifts)))
+    rows = {}
+    for name, kw in VARIANTS.items():
+        t0 = time.perf_counter()
+        d = optimize_supports(start, target, DesignOptions(verify=True, **GN, **kw))
+        drift = [float(np.linalg.norm(c - arc_parameter(s.array, c)[1], axis=1).max() * 1e3)
+                 for c, s in zip(d.curves, scene.supports)]
+        rows[name] = dict(options=kw, seconds=time.perf_counter() - t0, chosen_round=d.chosen_round,
+                          rounds=[dict(optimized_mae_mm=r["optimized"]["mae_mm"], verified_mae_mm=r["verification"]["mae_mm"])
+                                  for r in d.rounds],
+                          optimized_mae_mm=d.metrics["optimized"]["mae_mm"], verified_mae_mm=d.metrics["verification"]["mae_mm"],
+                          verified_at_design_pose_mae_mm=d.metrics["verification_fixed_pose"]["mae_mm"],
+                          board_drift_mm=drift)
+        r = rows[name]
+        print(f"{name:18s}: optimised {r['optimized_mae_mm']:.4f}, verified {r['verified_mae_mm']:.4f} "
+              f"(design pose {r['verified_at_design_pose_mae_mm']:.4f}) mm, round {d.chosen_round} of "
+              f"{len(d.rounds)}, boards off by {max(drift):.2f} mm, {r['seconds']:.0f} s")
+        print("   per round (optimised / verified):", ", ".join(f"{x['optimized_mae_mm']:.4f} / {x['verified_mae_mm']:.4f}"
+                                                          for x in r["rounds"]))
+    write_json(args.out, dict(problem="tests/test_design.py reachable target", variants=rows))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
