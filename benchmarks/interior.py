@@ -14,8 +14,9 @@ with the same pinned set in two ways, the full membrane
 Both start from the deflated state. Times are medians of ``--repeats`` warm runs (compiled
 once per mesh before). The difference is the largest distance between the two solutions
 over the interior vertices; it is exactly zero in exact arithmetic when the pinned band
-covers every bending stencil (reported as ``band_covers_stencil``). Writes
-benchmarks/results/interior.json.
+covers every bending stencil (reported as ``band_covers_stencil``). The Newton phases
+(energy and gradient, Hessian, linear solve, line search) of the last timed run of each are
+recorded too. Writes benchmarks/results/interior.json.
 """
 from __future__ import annotations
 
@@ -73,6 +74,7 @@ def main():
         moved = float(np.linalg.norm(s_full.x[inside] - x0[inside], axis=1).max())
         out["cases"][name] = dict(pressure=p, full_s=t_full, interior_s=t_in, speedup=t_full / t_in,
                                   full_iterations=s_full.iterations, interior_iterations=s_in.iterations,
+                                  full_phases_s=s_full.timings, interior_phases_s=s_in.timings,
                                   max_difference_m=diff, interior_moved_m=moved)
         print(f"{name:8s}: full {t_full:.3f} s ({s_full.iterations} it), interior {t_in:.3f} s "
               f"({s_in.iterations} it), {t_full / t_in:.1f}x; difference {diff:.2e} m (moved {moved:.2e} m)")

@@ -1,6 +1,7 @@
 """Reproduce the paper's Table 1 (accuracy of the four test panels TP1..TP4).
 
     python experiments/reproduce_table1.py [--out out/table1] [--panels TP1 TP2 TP3 TP4] [--max-steps N]
+                                           [--design KEY=VALUE ...]
     python experiments/reproduce_table1.py --from-results out/table1     # only rebuild the tables
 
 Designs each panel with ``experiments/configs/tp<i>.toml`` into OUT/<panel>/ (or, with
@@ -122,6 +123,25 @@ def build(results: Path, panels) -> dict:
     return rows
 
 
+def design_overrides(items, design) -> dict:
+    """``["key=value", ...]`` -> {field: value} for the DesignOptions ``design`` (values parsed as TOML)."""
+    import dataclasses
+    import tomllib
+
+    names = {f.name for f in dataclasses.fields(design)}
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key.strip() not in names:
+            raise ValueError(f"--design {item!r}: expected KEY=VALUE with KEY one of {sorted(names)}")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text  # a bare word: a string
+        out[key.strip()] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -131,6 +151,9 @@ def main(argv=None) -> int:
     ap.add_argument("--panels", nargs="+", default=list(PANELS), choices=PANELS)
     ap.add_argument("--configs", type=Path, default=HERE / "configs", help="folder of tp<i>.toml")
     ap.add_argument("--max-steps", type=int, help="override design.max_steps")
+    ap.add_argument("--design", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a DesignOptions field for every panel (VALUE in TOML syntax; a bare word is a "
+                         "string), e.g. --design trust_radius=0.001 --design contact_motion=hybrid")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
 
@@ -146,8 +169,10 @@ def main(argv=None) -> int:
             results = args.out
             for panel in args.panels:
                 cfg = load_design_config(args.configs / f"{panel.lower()}.toml")
+                overrides = design_overrides(args.design, cfg.design)
                 if args.max_steps is not None:
-                    cfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, max_steps=args.max_steps))
+                    overrides["max_steps"] = args.max_steps
+                cfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, **overrides))
                 print(f"designing {panel} -> {results / panel}", flush=True)
                 s = run_design(cfg, results / panel, figures=not args.no_figures)
                 print(f"{panel}: p* = {s['p_star_pa']:.1f} Pa, {s['steps']} steps, {s['seconds']:.0f} s", flush=True)

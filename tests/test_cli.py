@@ -401,3 +401,16 @@ def test_reproduce_table1_from_results(tmp_path):
     md = (tmp_path / "t" / "table1.md").read_text()
     assert "| TP1 | paper, simulated | 0.41 mm (0.13%)" in md and "ours, verification" in md
     assert mod.main(["--from-results", str(tmp_path / "nothing"), "--out", str(tmp_path / "t")]) == 2
+
+
+def test_reproduce_table1_design_overrides():
+    spec = importlib.util.spec_from_file_location("reproduce_table1", ROOT / "experiments" / "reproduce_table1.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    d = mold.DesignOptions()
+    got = mod.design_overrides(["trust_radius=0.001", "rounds=5", "contact_motion=hybrid", "p_bounds=[-2000, -300]"], d)
+    assert got == dict(trust_radius=0.001, rounds=5, contact_motion="hybrid", p_bounds=(-2000, -300))
+    mold.DesignOptions(**got)  # valid options
+    for bad in ("trust_radiu=1", "rounds"):
+        with pytest.raises(ValueError, match="KEY=VALUE"):
+            mod.design_overrides([bad], d)

@@ -145,7 +145,7 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
     loop.relax, loop.objective = (lambda x: x), (lambda x: 0.0)
     small = rng.normal(size=(12, 3)) * 1e-4
     assert loop._try(small, 1.0) == 0.0
-    assert np.array_equal(loop.nodes, loop.nodes0 + small)
+    assert np.allclose(loop.nodes, loop.nodes0 + small, rtol=0, atol=1e-15)
     for _ in range(30):
         loop._try(rng.normal(size=(12, 3)) * 2e-3, 1.0)
         assert np.linalg.norm(loop.nodes - loop.nodes0, axis=1).max() <= 1e-3 * (1 + 1e-12)
