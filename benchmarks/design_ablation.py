@@ -39,7 +39,9 @@ VARIANTS = {
 }
 
 
-def reachable_problem(edge=0.015):
+def reachable_problem(edge=0.015, pose=None):
+    """(true scene, start scene with wrong boards, target). ``pose``: (R, t), the target's panel frame
+    moved by it (machine = R y + t); None: the identity."""
     scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
                           supports=square_supports(corner_gap=0.015))  # as in tests/test_design.py
     truth = deflate(scene)
@@ -47,7 +49,11 @@ def reachable_problem(edge=0.015):
     lifts = (0.0008, -0.0005, 0.0004, 0.0)
     wrong = tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
                   for s, d in zip(scene.supports, lifts))
-    return scene, dataclasses.replace(scene, supports=wrong), Target(truth.x[inside])
+    start = dataclasses.replace(scene, supports=wrong)
+    if pose is None:
+        return scene, start, Target(truth.x[inside])
+    R, t = pose
+    return scene, start, Target((truth.x[inside] - t) @ R, R, t)
 
 
 def roughness_mm(curves) -> float:

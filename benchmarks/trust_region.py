@@ -17,7 +17,6 @@ true ones (max node distance, mm), and the time.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -26,8 +25,8 @@ import numpy as np
 from flexmold_jax.design.curves import arc_parameter
 from flexmold_jax.design.icp import rotation_exp
 from flexmold_jax.design.mold import DesignOptions, optimize_supports
-from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
 from flexmold_jax.output import write_json
+from design_ablation import reachable_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
@@ -44,15 +43,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "trust_region.json")
     args = ap.parse_args()
-    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
-                          supports=square_supports(corner_gap=0.015))  # as in tests/test_design.py
-    truth = deflate(scene)
-    inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
-    R, t = rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0])
-    target = Target((truth.x[inside] - t) @ R, R, t)
-    lifts = (0.0008, -0.0005, 0.0004, 0.0)
-    start = dataclasses.replace(scene, supports=tuple(
-        Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius) for s, d in zip(scene.supports, lifts)))
+    pose = (rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0]))  # as in tests/test_design.py
+    scene, start, target = reachable_problem(edge=0.02, pose=pose)
     rows = {}
     for name, kw in VARIANTS.items():
         t0 = time.perf_counter()

@@ -290,16 +290,17 @@ class _Problem:
         """Solve with the system values ``Ax``. With CHOLMOD, ``stats`` counts what sparsax really did: a
         solve whose values were already factored (a chord step, unless the factor was evicted from
         sparsax's cache) counts under "reused", one that factored under "factorizations"."""
-        t0, n0, failed = time.perf_counter(), sparsax.factorization_count(), True
+        t0, n0 = time.perf_counter(), sparsax.factorization_count()
         try:
             d = np.asarray(solve_spd(self.Ai, self.Aj, Ax, self._embed(b), self.opts.linear_solver))[self.free_pos]
-            failed = False
-            return d
-        finally:  # (a failed Cholesky is a factorisation attempt)
-            cholmod = self.opts.linear_solver == "cholmod"
-            factored = failed or (sparsax.factorization_count() > n0 if cholmod else not reused)
-            self.stats["factorizations" if factored else "reused"] += 1
+        except NotPositiveDefinite:  # a failed Cholesky is a factorisation attempt
+            self.stats["factorizations"] += 1
+            raise
+        finally:
             self.t["linear_solve"] += time.perf_counter() - t0
+        factored = sparsax.factorization_count() > n0 if self.opts.linear_solver == "cholmod" else not reused
+        self.stats["factorizations" if factored else "reused"] += 1
+        return d
 
     def newton_step(self, x, params, gf):
         """A descent direction d (free DOFs) for the current iterate."""
