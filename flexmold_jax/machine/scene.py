@@ -226,7 +226,8 @@ class ContactConfig:
             then deflates in 140 s instead of 241 s, to the same contacts and
             within 4e-8 m (``docs/machine.md``). Off by default: the inverse design
             of the reachable test target amplifies those 4e-8 m into a different
-            design (verification at the design pose 1.39 mm instead of < 0.75 mm).
+            design (session 5: verification at the design pose 1.39 mm instead of
+            < 0.75 mm; session 6, with a 1 mm trust radius: 0.121 mm instead of 0.051 mm).
     """
 
     test: Literal["edge", "vertex"] = "edge"
