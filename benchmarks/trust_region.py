@@ -9,6 +9,8 @@ pressure held. Gauss-Newton, 6 steps per round. Variants: no trust radius (2 rou
 default) and trust radii of 0.5, 1 and 2 mm over 4 or 8 rounds. Each round ends with a
 re-simulation from scratch; a round that verifies worse than the best so far is discarded
 and the next restarts from the best with the radius halved (``DesignOptions.trust_radius``).
+Every variant runs all its rounds (``max_restarts = None``): the study shows what restarts
+below the noise floor give.
 
 Reported per variant: per round the optimised (frozen-contact) and verified (re-simulated) MAE,
 the round returned, its verification at the design's pose, how far the boards end from the
@@ -48,7 +50,7 @@ def main():
     rows = {}
     for name, kw in VARIANTS.items():
         t0 = time.perf_counter()
-        d = optimize_supports(start, target, DesignOptions(verify=True, **GN, **kw))
+        d = optimize_supports(start, target, DesignOptions(verify=True, max_restarts=None, **GN, **kw))
         drift = [float(np.linalg.norm(c - arc_parameter(s.array, c)[1], axis=1).max() * 1e3)
                  for c, s in zip(d.curves, scene.supports)]
         rows[name] = dict(options=kw, seconds=time.perf_counter() - t0, chosen_round=d.chosen_round,

@@ -19,12 +19,13 @@ where the membrane leaves it changes the interior by far less than it moves (a n
 direction of the forward map), so the closing measure is the re-simulated membrane.
 """
 import dataclasses
+import shutil
 
 import numpy as np
 import pytest
 
 from flexmold_jax.design.icp import rotation_exp
-from flexmold_jax.design.mold import DesignOptions, optimize_supports
+from flexmold_jax.design.mold import DesignOptions, _load_checkpoint, _restore, optimize_supports
 from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
 
 GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
@@ -55,10 +56,18 @@ def frozen(reachable):
     return optimize_supports(start, target, DesignOptions(rounds=1, verify=False, **GN))
 
 
+TRUSTED = DesignOptions(rounds=4, trust_radius=1e-3, verify=True, **GN)
+
+
 @pytest.fixture(scope="module")
-def trusted(reachable):
+def trusted_checkpoint(tmp_path_factory):
+    return tmp_path_factory.mktemp("trusted") / "checkpoint.npz"
+
+
+@pytest.fixture(scope="module")
+def trusted(reachable, trusted_checkpoint):
     _, start, target = reachable
-    return optimize_supports(start, target, DesignOptions(rounds=4, trust_radius=1e-3, verify=True, **GN))
+    return optimize_supports(start, target, TRUSTED, checkpoint=trusted_checkpoint)
 
 
 def test_reachable_target_is_matched_by_the_frozen_model(frozen):
@@ -111,6 +120,38 @@ def test_objective_decreases_monotonically(frozen, trusted):
             assert np.all(np.diff(D) < 0), (r, D)
 
 
+def test_resume_mid_round_continues_the_same_steps(reachable, frozen, tmp_path):
+    """Stopped after 3 of the 6 Gauss-Newton steps and resumed, the loop takes the same steps
+    as the uninterrupted run (the damping is part of the checkpoint)."""
+    _, start, target = reachable
+    path = tmp_path / "checkpoint.npz"
+    opts = DesignOptions(rounds=1, verify=False, **GN)
+    optimize_supports(start, target, dataclasses.replace(opts, max_steps=3), checkpoint=path)
+    resumed = optimize_supports(start, target, opts, checkpoint=path, resume=True)
+    assert len(resumed.history) == len(frozen.history)
+    np.testing.assert_allclose([h["D"] for h in resumed.history], [h["D"] for h in frozen.history], rtol=1e-9)
+    np.testing.assert_allclose(resumed.membrane, frozen.membrane, rtol=0, atol=1e-12)
+
+
+def test_resume_restores_the_best_round(reachable, trusted, trusted_checkpoint, tmp_path):
+    """The checkpoint left by the 4-round run (written before the last round's verification)
+    holds the best of the first three rounds; resumed, the run re-verifies the last round
+    and returns the same design as without the interruption."""
+    _, start, target = reachable
+    verified = [r["verification"]["mae_mm"] for r in trusted.rounds]
+    state, _, _, best = _restore(_load_checkpoint(trusted_checkpoint), start, target, TRUSTED)
+    assert state["round"] == 3 and len(state["rounds"]) == 3
+    assert best["round"] == int(np.argmin(verified[:3])) and best["mae"] == min(verified[:3])
+    path = tmp_path / "checkpoint.npz"
+    shutil.copy(trusted_checkpoint, path)
+    resumed = optimize_supports(start, target, TRUSTED, checkpoint=path, resume=True)
+    np.testing.assert_allclose([r["verification"]["mae_mm"] for r in resumed.rounds], verified, rtol=1e-9)
+    assert resumed.chosen_round == trusted.chosen_round
+    for a, b in zip(resumed.curves, trusted.curves):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(resumed.verification.x, trusted.verification.x, rtol=0, atol=1e-12)
+
+
 def test_contact_follow_maps():
     from flexmold_jax.design.mold import contact_follow
 
@@ -154,6 +195,8 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
 
 @pytest.mark.parametrize("bad, match", [(dict(trust_radius=0.0), "trust_radius"),
                                         (dict(trust_radius=-1e-3), "trust_radius"),
+                                        (dict(max_restarts=0), "max_restarts"),
+                                        (dict(max_restarts=1.5), "max_restarts"),
                                         (dict(trust_radius=1e-3, parametrization="vertex"), "curve")])
 def test_trust_radius_rejects_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):

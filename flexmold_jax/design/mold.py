@@ -59,6 +59,7 @@ from ..machine.interior import interior_problem, solve_interior
 from ..machine.pressure import Target, objective_at, secant_minimize
 from ..machine.scene import MachineScene, Support
 from ..solve.equilibrium import solve_equilibrium
+from ..solve.solution import Solution, Status
 from ..solve.sensitivity import sensitivity_matrix
 from .curves import arc_parameter, extract_curve
 from .icp import icp_pose
@@ -123,6 +124,10 @@ class DesignOptions:
             only this far. A round whose re-simulation verifies worse than the best round
             so far is discarded: the next round restarts from the best round's machine
             state with the radius halved (a trust-region method, the machine as the truth).
+        max_restarts: with a ``trust_radius``, stop after this many restarts in a row
+            (rounds that verified worse than the best); None: run all ``rounds``. Below
+            the machine's own noise floor smaller radii only spend deflations (the
+            reachable test target: 0.10 and 0.15 mm after the best 0.046 mm).
         rel_tol: stop when a step lowers D by less than this share.
         step_length: the first global step moves the design vertices by at most this, m.
         max_halvings: backtracking halvings of a step before the loop stops.
@@ -152,6 +157,7 @@ class DesignOptions:
     contact_motion: str = "rigid"
     curve_directions: str = "plane"
     trust_radius: float | None = None
+    max_restarts: int | None = 2
     rel_tol: float = 1e-3
     step_length: float = 1e-3
     max_halvings: int = 6
@@ -192,6 +198,8 @@ class DesignOptions:
              f"trust_radius must be None or a positive length in m, found {self.trust_radius!r}")
         need(self.trust_radius is None or self.parametrization == "curve",
              "trust_radius needs parametrization = 'curve' (it bounds the centerline nodes)")
+        need(self.max_restarts is None or (isinstance(self.max_restarts, int) and self.max_restarts >= 1),
+             f"max_restarts must be None or an integer >= 1, found {self.max_restarts!r}")
         need(self.smoothing >= 0 and self.curve_smoothing >= 0, "smoothing and curve_smoothing must be >= 0")
         need(self.h0 == "eq7" or (isinstance(self.h0, (int, float)) and np.isfinite(self.h0)),
              f"h0 must be 'eq7' or a height in m, found {self.h0!r}")
@@ -636,8 +644,12 @@ def design_mold(panel, scene: MachineScene, options: DesignOptions | None = None
         panel: a :class:`~flexmold_jax.geometry.panels.Panel` (or its B-spline surface), panel frame, m.
         scene: the machine (membrane, material, schedule, contact); its supports are replaced.
         options: :class:`DesignOptions`.
-        checkpoint: path of an ``.npz`` file written (atomically) after every step.
-        resume: continue from ``checkpoint`` if it exists.
+        checkpoint: path of an ``.npz`` file written (atomically) after every step, when
+            a round's steps end and when a round starts; it holds the best verified
+            round too (its final machine state, not its event log).
+        resume: continue from ``checkpoint`` if it exists. The loop continues as it
+            would have (the Gauss-Newton damping included), except that an optax
+            optimizer restarts its own state.
 
     Returns:
         :class:`MoldDesign` (metrics of the optimised and of the verified design).
@@ -679,17 +691,19 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         if opts.optimize_pressure:
             loop.optimal_pressure()
         state = dict(round=0, step=0, eta=None, history=[], metrics={"initial": metric(loop.x, loop.target)},
-                     radius=opts.trust_radius,
-                     start=(loop.x.copy(), loop.pinned, loop.curve, loop.p))
+                     radius=opts.trust_radius, restarts=0, stepped=False,
+                     start=(first.x, first.pinned, first.contact_curve, first.pressure))  # what the loop is built on
         state["history"].append(dict(round=0, step=0, D=loop.objective(), eta=0.0, halvings=0,
                                      pose=_pose(loop.target), mae_mm=state["metrics"]["initial"]["mae_mm"],
                                      boundary_mae_mm=state["metrics"]["initial"]["boundary_mae_mm"], seconds=0.0))
         snapshots = [loop.x.copy()]
+        best = None
     else:
-        state, loop, snapshots = _restore(saved, scene0, target, opts)
+        state, loop, snapshots, best = _restore(saved, scene0, target, opts)
     timings["forward"] = time.perf_counter() - t1
+    save = (lambda: _save_checkpoint(checkpoint, state, loop, snapshots, best)) if checkpoint is not None else (lambda: None)
 
-    verification, vpose, best = None, None, None
+    verification, vpose, last = None, None, best
 
     def outcome():  # what MoldDesign reports of the current round (copied: later rounds move on)
         return dict(round=state["round"], curves=curves, p=float(loop.p), target=loop.target, scene=final_scene,
@@ -698,7 +712,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     bar = _bar(opts.progress, opts.max_steps * opts.rounds)
     while True:
         t2 = time.perf_counter()
-        while state["step"] < opts.max_steps:
+        while state["step"] < opts.max_steps and not state["stepped"]:
             ts = time.perf_counter()
             if opts.icp:
                 loop.icp()
@@ -713,6 +727,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                     state["optax_state"] = state["optax"].init(jnp.zeros((loop.A.shape[1], 3)))
                 step, state["optax_state"] = loop.optax_step(state["optax"], state["optax_state"])
             if step is None:
+                state["stepped"] = True  # converged (or no descent): a resume with more steps verifies
                 break
             D, eta_used, halvings = step
             state["step"] += 1
@@ -724,10 +739,11 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
             snapshots.append(loop.x.copy())
             bar.update(1)
             bar.set_postfix(D=f"{D:.3e}", mae=f"{m['mae_mm']:.3f} mm")
-            if checkpoint is not None:
-                _save_checkpoint(checkpoint, state, loop, snapshots)
+            save()
             if D_before - D < opts.rel_tol * D_before:
+                state["stepped"] = True
                 break
+        save()  # a resume from here goes straight to the verification
         state["metrics"]["optimized"] = metric(loop.x, loop.target)
         timings["optimize"] += time.perf_counter() - t2
         t3 = time.perf_counter()
@@ -760,20 +776,22 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         improved = best is None or mae < best["mae"]
         if improved:
             best = last
-        if state["round"] + 1 >= opts.rounds:
+        radius = state.get("radius")
+        state["restarts"] = 0 if improved or radius is None else state["restarts"] + 1
+        if state["round"] + 1 >= opts.rounds or (opts.max_restarts is not None and state["restarts"] >= opts.max_restarts):
             break
         # next round: continue from the machine's own state with the extracted pipes; with a trust
         # radius, a round that verified worse is discarded (restart from the best one, radius halved)
-        radius = state.get("radius")
         src = last
         if radius is not None and not improved:
             radius, src = 0.5 * radius, best
         ver = src["verification"]
-        state.update(round=state["round"] + 1, step=0, eta=None, radius=radius,
+        state.update(round=state["round"] + 1, step=0, eta=None, radius=radius, stepped=False,
                      start=(ver.x, ver.pinned, ver.contact_curve, src["p"]))
         loop = _Loop(src["scene"], ver.x, ver.pinned, ver.contact_curve, src["p"], src["target"].with_pose(*src["vpose"]),
                      opts, radius)
         scene0 = src["scene"]
+        save()
     bar.close()
     timings["total"] = time.perf_counter() - t0
     if best is None:  # no verification: the last round
@@ -793,8 +811,8 @@ def _optax(opts: DesignOptions):
     return optax.chain(optax.scale_by_lbfgs(), optax.scale(-1.0))
 
 
-def _save_checkpoint(path, state, loop: _Loop, snapshots):
-    """Everything needed to continue the loop (npz, written atomically)."""
+def _save_checkpoint(path, state, loop: _Loop, snapshots, best=None):
+    """Everything needed to continue the loop, and the best verified round so far (npz, written atomically)."""
     import json
 
     from ..output import atomic_path
@@ -802,11 +820,20 @@ def _save_checkpoint(path, state, loop: _Loop, snapshots):
     x0, pinned, curve, p = state["start"]
     meta = dict(round=state["round"], step=state["step"], eta=state["eta"], history=state["history"],
                 metrics=state["metrics"], rounds=state.get("rounds", []), p=loop.p, radius=state.get("radius"),
+                restarts=state["restarts"], stepped=state["stepped"], mu=loop.mu,
                 R=np.asarray(loop.target.R).tolist(), t=np.asarray(loop.target.t).tolist(),
                 n_curves=len(loop.scene.supports))
     arrays = {f"support_{i}": s.array for i, s in enumerate(loop.scene.supports)}
     if loop.opts.parametrization == "curve":
         arrays["nodes"] = loop.nodes
+    if best is not None:
+        ver = best["verification"]
+        meta["best"] = dict(mae=best["mae"], round=best["round"], p=best["p"], metrics=best["metrics"],
+                            R=np.asarray(best["target"].R).tolist(), t=np.asarray(best["target"].t).tolist(),
+                            vR=np.asarray(best["vpose"][0]).tolist(), vt=np.asarray(best["vpose"][1]).tolist(),
+                            ver_p=ver.pressure, ver_p_inflate=ver.inflate_pressure)
+        arrays.update({f"best_curve_{i}": c for i, c in enumerate(best["curves"])},
+                      best_x=best["x"], best_ver_x=ver.x, best_ver_pinned=ver.pinned, best_ver_curve=ver.contact_curve)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, meta=json.dumps(meta), x=loop.x, start_x=x0, start_pinned=pinned, start_curve=curve,
@@ -827,18 +854,33 @@ def _load_checkpoint(path):
 
 
 def _restore(saved, scene0, target, opts):
+    """(state, loop, snapshots, best) from a checkpoint. The best round's verification keeps
+    its final state (positions, pinned set, contact curves, pressures), not its event log."""
     meta = saved["meta"]
+    radius = scene0.supports[0].radius
     scene = dataclasses.replace(scene0, supports=_supports([saved[f"support_{i}"] for i in range(meta["n_curves"])],
-                                                           scene0.supports[0].radius))
+                                                           radius))
     loop = _Loop(scene, saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"],
                  target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts, meta.get("radius"))
-    loop.x = saved["x"].copy()
+    loop.x, loop.mu = saved["x"].copy(), meta.get("mu")
     if "nodes" in saved:
         loop.nodes = saved["nodes"].copy()
     state = dict(round=meta["round"], step=meta["step"], eta=meta["eta"], history=meta["history"],
                  metrics=meta["metrics"], rounds=meta["rounds"], radius=meta.get("radius"),
+                 restarts=meta.get("restarts", 0), stepped=meta.get("stepped", False),
                  start=(saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"]))
-    return state, loop, list(saved["snapshots"])
+    best = None
+    if "best" in meta:
+        b = meta["best"]
+        curves = [saved[f"best_curve_{i}"] for i in range(meta["n_curves"])]
+        x = saved["best_ver_x"]
+        ver = DeflationResult(Solution(x, Status.CONVERGED, 0, float("nan"), float("nan")), saved["best_ver_pinned"],
+                              saved["best_ver_curve"], b["ver_p"], b["ver_p_inflate"])
+        best = dict(mae=b["mae"], round=b["round"], curves=curves, p=b["p"], metrics=b["metrics"], x=saved["best_x"],
+                    target=target.with_pose(np.asarray(b["R"]), np.asarray(b["t"])),
+                    scene=dataclasses.replace(scene0, supports=_supports(curves, radius)), verification=ver,
+                    vpose=(np.asarray(b["vR"]), np.asarray(b["vt"])))
+    return state, loop, list(saved["snapshots"]), best
 
 
 def _pose(target: Target) -> dict:
