@@ -152,6 +152,21 @@ def test_resume_restores_the_best_round(reachable, trusted, trusted_checkpoint, 
     np.testing.assert_allclose(resumed.verification.x, trusted.verification.x, rtol=0, atol=1e-12)
 
 
+def test_max_restarts_ends_the_run(reachable, monkeypatch):
+    """With a stub machine that always makes the same membrane, no round verifies better than
+    the first, so each later round is a restart (radius halved); two in a row end the run."""
+    import flexmold_jax.design.mold as mold
+
+    _, start, target = reachable
+    same = deflate(start)
+    monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False: same)
+    opts = DesignOptions(rounds=6, trust_radius=1e-3, verify=True, **dict(GN, max_steps=1))
+    design = optimize_supports(start, target, opts)
+    verified = [r["verification"]["mae_mm"] for r in design.rounds]
+    # (the ICP re-fit from each round's pose differs by ~1e-8 mm: not an improvement)
+    assert len(verified) == 3 and np.ptp(verified) < 1e-6 and design.chosen_round == 0, verified
+
+
 def test_contact_follow_maps():
     from flexmold_jax.design.mold import contact_follow
 

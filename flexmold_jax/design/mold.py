@@ -121,8 +121,8 @@ class DesignOptions:
             test target, "normal" verified worse (0.54 vs 0.31 mm at fixed pose).
         trust_radius: how far, m, any centerline node may move from where its round
             started (None: no limit; curve mode). The frozen-contact model is trusted
-            only this far. A round whose re-simulation verifies worse than the best round
-            so far is discarded: the next round restarts from the best round's machine
+            only this far. A round whose re-simulation verifies no better than the best
+            round so far (by more than 1e-6 mm) is discarded: the next round restarts from the best round's machine
             state with the radius halved (a trust-region method, the machine as the truth).
         max_restarts: with a ``trust_radius``, stop after this many restarts in a row
             (rounds that verified worse than the best); None: run all ``rounds``. Below
@@ -773,7 +773,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         timings["verify"] += time.perf_counter() - t4
         mae = state["metrics"]["verification"]["mae_mm"]
         last = dict(mae=mae, **outcome())
-        improved = best is None or mae < best["mae"]
+        improved = best is None or mae < best["mae"] - 1e-6  # 1 nm: ICP re-fits differ by ~1e-8 mm
         if improved:
             best = last
         radius = state.get("radius")
