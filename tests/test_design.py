@@ -212,6 +212,7 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
                                         (dict(trust_radius=-1e-3), "trust_radius"),
                                         (dict(max_restarts=0), "max_restarts"),
                                         (dict(max_restarts=1.5), "max_restarts"),
+                                        (dict(max_restarts=True), "max_restarts"),
                                         (dict(trust_radius=1e-3, parametrization="vertex"), "curve")])
 def test_trust_radius_rejects_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):

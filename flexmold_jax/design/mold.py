@@ -122,10 +122,11 @@ class DesignOptions:
         trust_radius: how far, m, any centerline node may move from where its round
             started (None: no limit; curve mode). The frozen-contact model is trusted
             only this far. A round whose re-simulation verifies no better than the best
-            round so far (by more than 1e-6 mm) is discarded: the next round restarts from the best round's machine
-            state with the radius halved (a trust-region method, the machine as the truth).
+            round so far (by more than 1e-6 mm) is discarded: the next round restarts
+            from the best round's machine state with the radius halved (a trust-region
+            method, the machine as the truth).
         max_restarts: with a ``trust_radius``, stop after this many restarts in a row
-            (rounds that verified worse than the best); None: run all ``rounds``. Below
+            (rounds that verified no better than the best); None: run all ``rounds``. Below
             the machine's own noise floor smaller radii only spend deflations (the
             reachable test target: 0.10 and 0.15 mm after the best 0.046 mm).
         rel_tol: stop when a step lowers D by less than this share.
@@ -198,7 +199,7 @@ class DesignOptions:
              f"trust_radius must be None or a positive length in m, found {self.trust_radius!r}")
         need(self.trust_radius is None or self.parametrization == "curve",
              "trust_radius needs parametrization = 'curve' (it bounds the centerline nodes)")
-        need(self.max_restarts is None or (isinstance(self.max_restarts, int) and self.max_restarts >= 1),
+        need(self.max_restarts is None or (type(self.max_restarts) is int and self.max_restarts >= 1),
              f"max_restarts must be None or an integer >= 1, found {self.max_restarts!r}")
         need(self.smoothing >= 0 and self.curve_smoothing >= 0, "smoothing and curve_smoothing must be >= 0")
         need(self.h0 == "eq7" or (isinstance(self.h0, (int, float)) and np.isfinite(self.h0)),
@@ -857,9 +858,9 @@ def _restore(saved, scene0, target, opts):
     """(state, loop, snapshots, best) from a checkpoint. The best round's verification keeps
     its final state (positions, pinned set, contact curves, pressures), not its event log."""
     meta = saved["meta"]
-    radius = scene0.supports[0].radius
+    pipe_r = scene0.supports[0].radius
     scene = dataclasses.replace(scene0, supports=_supports([saved[f"support_{i}"] for i in range(meta["n_curves"])],
-                                                           radius))
+                                                           pipe_r))
     loop = _Loop(scene, saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"],
                  target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts, meta.get("radius"))
     loop.x, loop.mu = saved["x"].copy(), meta.get("mu")
@@ -878,7 +879,7 @@ def _restore(saved, scene0, target, opts):
                               saved["best_ver_curve"], b["ver_p"], b["ver_p_inflate"])
         best = dict(mae=b["mae"], round=b["round"], curves=curves, p=b["p"], metrics=b["metrics"], x=saved["best_x"],
                     target=target.with_pose(np.asarray(b["R"]), np.asarray(b["t"])),
-                    scene=dataclasses.replace(scene0, supports=_supports(curves, radius)), verification=ver,
+                    scene=dataclasses.replace(scene0, supports=_supports(curves, pipe_r)), verification=ver,
                     vpose=(np.asarray(b["vR"]), np.asarray(b["vt"])))
     return state, loop, list(saved["snapshots"]), best
 
