@@ -729,6 +729,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                 step, state["optax_state"] = loop.optax_step(state["optax"], state["optax_state"])
             if step is None:
                 state["stepped"] = True  # converged (or no descent): a resume with more steps verifies
+                save()
                 break
             D, eta_used, halvings = step
             state["step"] += 1
@@ -740,11 +741,10 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
             snapshots.append(loop.x.copy())
             bar.update(1)
             bar.set_postfix(D=f"{D:.3e}", mae=f"{m['mae_mm']:.3f} mm")
+            state["stepped"] = D_before - D < opts.rel_tol * D_before  # a resume then goes straight to verifying
             save()
-            if D_before - D < opts.rel_tol * D_before:
-                state["stepped"] = True
+            if state["stepped"]:
                 break
-        save()  # a resume from here goes straight to the verification
         state["metrics"]["optimized"] = metric(loop.x, loop.target)
         timings["optimize"] += time.perf_counter() - t2
         t3 = time.perf_counter()
