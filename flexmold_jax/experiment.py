@@ -228,6 +228,7 @@ _DESIGN_HINTS = {
     "h0": typing.Union[Literal["eq7"], float],
     "p_bounds": tuple[float, float],
     "icp_dofs": Literal["paper", "full"],
+    "pressure_pose": Literal["refit", "fixed"],
 }
 
 

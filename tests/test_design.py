@@ -25,21 +25,27 @@ import numpy as np
 import pytest
 
 from flexmold_jax.design.icp import rotation_exp
-from flexmold_jax.design.mold import DesignOptions, _load_checkpoint, _restore, optimize_supports
+from flexmold_jax.design.mold import DesignOptions, _load_checkpoint, _Loop, _restore, optimize_supports
 from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
 
 GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
 
 
 @pytest.fixture(scope="module")
-def reachable():
-    """(true scene, start scene with wrong boards, target)."""
+def made():
+    """(true scene, its deflation)."""
     # boards 15 mm short of the corners: each moves on its own (with the closed frame the boards
     # drift along the near-null direction below until neighbours cross, and the re-simulation
     # rejects the scene)
     scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
                           supports=square_supports(corner_gap=0.015))
-    truth = deflate(scene)
+    return scene, deflate(scene)
+
+
+@pytest.fixture(scope="module")
+def reachable(made):
+    """(true scene, start scene with wrong boards, target)."""
+    scene, truth = made
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
     R_true, t_true = rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0])
     # panel-frame points y with R_true y + t_true = the machine's membrane
@@ -167,6 +173,29 @@ def test_max_restarts_ends_the_run(reachable, monkeypatch):
     assert len(verified) == 3 and np.ptp(verified) < 1e-6 and design.chosen_round == 0, verified
 
 
+def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made, reachable):
+    """p* (Eq. 11) on the machine's own membrane, started 400 Pa and 2 mm (in y) away from the truth.
+
+    With the pose re-fitted inside the search the pressure and pose that made the target come
+    back; with the pose held at the wrong height, p* trades the height error for a wrong pressure.
+    """
+    scene, truth = made
+    target = reachable[2]
+    moved = target.with_pose(target.R, target.t + np.array([0.0, 0.002, 0.0]))
+    found = {}
+    for pose in ("refit", "fixed"):
+        opts = DesignOptions(pressure_pose=pose, p_bounds=(-3000.0, -200.0), p_tol=1e-3)
+        loop = _Loop(scene, truth.x, truth.pinned, truth.contact_curve, scene.pressure, moved, opts)
+        loop.x, loop.p = loop.relax(loop.x, scene.pressure - 400.0), scene.pressure - 400.0
+        loop.optimal_pressure()
+        found[pose] = loop
+    refit, fixed = found["refit"], found["fixed"]
+    assert abs(refit.p - scene.pressure) < 0.5, refit.p
+    assert np.allclose(refit.target.t, target.t, atol=1e-6) and np.allclose(refit.target.R, target.R, atol=1e-6)
+    assert abs(np.abs(refit.x - truth.x).max()) < 1e-6
+    assert abs(fixed.p - scene.pressure) > 50.0, fixed.p  # the held pose biases p*
+
+
 def test_contact_follow_maps():
     from flexmold_jax.design.mold import contact_follow
 
@@ -213,7 +242,9 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
                                         (dict(max_restarts=0), "max_restarts"),
                                         (dict(max_restarts=1.5), "max_restarts"),
                                         (dict(max_restarts=True), "max_restarts"),
-                                        (dict(trust_radius=1e-3, parametrization="vertex"), "curve")])
-def test_trust_radius_rejects_bad_values(bad, match):
+                                        (dict(trust_radius=1e-3, parametrization="vertex"), "curve"),
+                                        (dict(pressure_pose="joint"), "pressure_pose"),
+                                        (dict(pressure_each_round=1), "pressure_each_round")])
+def test_design_options_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         DesignOptions(**bad)

@@ -138,7 +138,15 @@ class DesignOptions:
         icp: run the local (pose) step; icp_dofs: "paper" (3 DOF) or "full" (6 DOF).
         target_samples: target points per side of the panel's parameter grid.
         optimize_pressure: find p* (Eq. 11); False keeps ``scene.pressure``.
-        p_bounds: admissible p*, Pa.
+        pressure_pose: "refit" (default): every evaluation of D(p) in the p* search
+            first re-fits the pose by ICP (with ``icp``), so p* minimises D over
+            pressure and pose together; "fixed": the pose held, as in the paper's
+            Eq. 11. With the pose held, p* stays near the pressure the pose was fitted
+            at (a lift of the panel trades against a change of p; docs/design.md).
+        pressure_each_round: search p* again at the start of every round (from that
+            round's re-simulated machine state); False: only in the first.
+        p_bounds: admissible p*, Pa. Default: the machine's working range (paper,
+            Sec. 6: "the applied pressure range (-600 Pa to -2000 Pa)").
         p_tol: stop the p* search when the pressure update is below this, Pa.
         interior: use the interior sub-problem (False: the full membrane).
         curve_smoothing: second-difference weight of the curve extraction.
@@ -169,7 +177,9 @@ class DesignOptions:
     icp_dofs: str = "paper"
     target_samples: int = 41
     optimize_pressure: bool = True
-    p_bounds: tuple = (-3000.0, -200.0)
+    pressure_pose: str = "refit"
+    pressure_each_round: bool = True
+    p_bounds: tuple = (-2000.0, -600.0)
     p_tol: float = 0.5
     interior: bool = True
     curve_smoothing: float = 1e-2
@@ -206,6 +216,10 @@ class DesignOptions:
              f"h0 must be 'eq7' or a height in m, found {self.h0!r}")
         need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
         need(self.icp_dofs in ("paper", "full"), f"icp_dofs must be 'paper' or 'full', found {self.icp_dofs!r}")
+        need(self.pressure_pose in ("refit", "fixed"),
+             f"pressure_pose must be 'refit' or 'fixed', found {self.pressure_pose!r}")
+        need(isinstance(self.pressure_each_round, bool),
+             f"pressure_each_round must be true or false, found {self.pressure_each_round!r}")
         need(int(self.target_samples) >= 3 and int(self.curve_samples) >= 3, "target_samples, curve_samples >= 3")
         lo, hi = self.p_bounds
         need(lo < hi < 0, f"p_bounds must be increasing suction pressures (< 0), found {self.p_bounds}")
@@ -438,16 +452,28 @@ class _Loop:
 
     # -- steps -------------------------------------------------------------------------------
     def optimal_pressure(self):
-        """p* (Eq. 11) with the contact set frozen; sets self.p and relaxes to it."""
+        """p* (Eq. 11) with the contact set frozen; sets self.p, relaxes to it (and re-fits the pose).
+
+        With ``pressure_pose = "refit"`` the search minimises the reduced function
+        min over the pose of D(p, pose): each evaluation fits the pose by ICP, and the
+        derivative of D with respect to p at that pose is the reduced function's
+        derivative (the pose is stationary there; envelope theorem).
+        """
+        refit = self.opts.icp and self.opts.pressure_pose == "refit"
+
         def value_grad(q):
             x = self.relax(self.x, q)
             if x is None:
                 raise RuntimeError(f"interior solve failed at {q:g} Pa")
             self.x, self.p = x, q
+            if refit:
+                self.icp()
             return self.value_grad("p", q)
 
         p, history = secant_minimize(value_grad, self.p, self.opts.p_bounds, self.opts.p_tol, 25)
         self.x, self.p = self.relax(self.x, p), p
+        if refit:
+            self.icp()
         return p, history
 
     def icp(self):
@@ -791,6 +817,8 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                      start=(ver.x, ver.pinned, ver.contact_curve, src["p"]))
         loop = _Loop(src["scene"], ver.x, ver.pinned, ver.contact_curve, src["p"], src["target"].with_pose(*src["vpose"]),
                      opts, radius)
+        if opts.optimize_pressure and opts.pressure_each_round:
+            loop.optimal_pressure()
         scene0 = src["scene"]
         save()
     bar.close()
