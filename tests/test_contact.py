@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from flexmold_jax.machine import MembraneConfig, deflate, default_scene, project_to_pipes, segment_distances, square_supports
+from flexmold_jax.machine import MembraneConfig, default_scene, project_to_pipes, segment_distances
 from flexmold_jax.machine.contact import first_touch
 from flexmold_jax.mesh import MeshError, banded_coordinates
 
@@ -36,37 +36,6 @@ def test_projection_uses_the_path_only_for_vertices_that_crossed_during_the_step
     assert np.linalg.norm(path[0] - radial[0]) > 1e-3  # an oblique approach sticks well before the radial point
     d, _, _ = segment_distances(path[hit2], PIPE)
     assert np.allclose(d, R, atol=1e-12)
-
-
-def test_a_path_through_a_pipe_is_a_contact_where_it_entered():
-    # straight down through the pipe (both ends outside it), an oblique pass, and a miss
-    X_prev = np.array([[0.001, 0.03, 0.0], [0.02, 0.004, 0.05], [0.0, 0.03, 0.0]])
-    X = np.array([[0.001, -0.03, 0.0], [-0.02, 0.004, 0.05], [0.02, 0.03, 0.0]])
-    hit, proj, _, depth = project_to_pipes(X, np.ones(3, bool), PIPE, np.array([R]), X_prev=X_prev)
-    assert hit.tolist() == [True, True, False]
-    # entry points solved in closed form: x = 0.001, y = sqrt(R^2 - x^2); y = 0.004, x = sqrt(R^2 - y^2)
-    assert np.allclose(proj[0], [0.001, np.sqrt(R**2 - 0.001**2), 0.0], atol=1e-10)
-    assert np.allclose(proj[1], [np.sqrt(R**2 - 0.004**2), 0.004, 0.05], atol=1e-10)
-    assert np.all(depth[:2] == 2 * R)  # deeper than any schedule allows: the load step is halved
-    none, _, _, _ = project_to_pipes(X, np.ones(3, bool), PIPE, np.array([R]))  # the end state alone misses both
-    assert not none.any()
-
-
-def test_low_boards_catch_the_membrane_rather_than_let_it_through():
-    """Boards at the clamp plane under -2000 Pa: without them the membrane would sag ~15 cm,
-    and a load step moves it farther than a pipe's 13 mm; it must come to rest on the boards.
-
-    (On a mesh without bands, 30 mm edges across the boards, contact is found but the
-    deflation fails at -418 Pa: too coarse for such a slack membrane.)"""
-    sc = default_scene(membrane=MembraneConfig(edge=0.04, coarse_edge=0.05, fine_half_size=0.16, band_edge=0.006),
-                       supports=square_supports(height=0.002), pressure=-2000.0)
-    sc = dataclasses.replace(sc, membrane=sc.membrane.with_bands(sc.supports))  # 6 mm across the boards
-    res = deflate(sc)
-    inside = (np.abs(sc.mesh.V_rest[:, 0]) < 0.1) & (np.abs(sc.mesh.V_rest[:, 2]) < 0.1)
-    assert res.contact.sum() > 20
-    assert res.x[inside, 1].min() > -0.05  # held up by the boards, not down in the box
-    d, _, _ = segment_distances(res.x, sc.segments[0])
-    assert d.min() >= sc.contact_radius() - 1e-6
 
 
 def test_banded_coordinates_resolve_the_bands_and_end_at_the_clamp():

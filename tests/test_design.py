@@ -196,6 +196,13 @@ def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made,
     assert abs(fixed.p - scene.pressure) > 50.0, fixed.p  # the held pose biases p*
 
 
+def test_a_membrane_on_no_support_is_a_clear_error(made, reachable):
+    scene, truth = made
+    with pytest.raises(ValueError, match="touches no support"):
+        _Loop(scene, truth.x, truth.pinned, np.full_like(truth.contact_curve, -1), scene.pressure, reachable[2],
+              DesignOptions())
+
+
 def test_contact_follow_maps():
     from flexmold_jax.design.mold import contact_follow
 

@@ -384,6 +384,10 @@ class _Loop:
                 d = self.x[v] - foot
                 self.normals[v] = d / np.linalg.norm(d, axis=1, keepdims=True)
         self.dof_index = np.nonzero(self.design)[0]
+        if self.dof_index.size == 0:
+            raise ValueError("the deflated membrane touches no support, so there is nothing to design: the boards "
+                             "stand too low for this pressure (raise h0), or the membrane passed through the pipes "
+                             "in one load step (lower schedule.step)")
         h = mean_edge_length(self.mesh.V_rest, self.mesh.edges)
         lam = (opts.smoothing * h) ** 2
         if opts.parametrization == "curve":

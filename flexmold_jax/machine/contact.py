@@ -87,38 +87,7 @@ def first_touch(X_from, X_to, segments, seg_radius, iterations: int = 40):
     return c + seg_radius[s][:, None] * (P - c) / np.maximum(d, 1e-300)[:, None], s
 
 
-def tunnelled(X_from, X_to, segments, seg_radius):
-    """Paths X_from -> X_to (k, 3), outside the pipes at both ends, that pass through one.
-
-    Each path is sampled at spacing <= R/4 (a pipe entered between samples by less
-    than about R/128 goes unseen). Returns ((k,) bool, (k, 3) entry points on the
-    pipe surface where a path first reaches a pipe, (k,) segment ids).
-    """
-    R = float(seg_radius.min())
-    L = np.linalg.norm(X_to - X_from, axis=1)
-    out, entry, seg = np.zeros(len(L), bool), np.array(X_to, dtype=np.float64), np.zeros(len(L), np.int64)
-    long = np.nonzero(L > R / 4)[0]
-    if long.size == 0:
-        return out, entry, seg
-    n = int(np.ceil(L[long].max() / (R / 4)))
-    A, B = X_from[long], X_to[long]
-    reach = float(seg_radius.max()) + float(L[long].max())
-    first = np.full(long.size, -1)
-    for k in range(1, n):  # the first inside sample of each path
-        d, _, s = segment_distances(A + (k / n) * (B - A), segments, within=reach)
-        first = np.where((first < 0) & (d < seg_radius[s]), k, first)
-    hit = first > 0
-    if hit.any():
-        i, k = long[hit], first[hit]
-        a = X_from[i] + ((k - 1) / n)[:, None] * (X_to[i] - X_from[i])
-        b = X_from[i] + (k / n)[:, None] * (X_to[i] - X_from[i])
-        entry[i], seg[i] = first_touch(a, b, segments, seg_radius)
-        out[i] = True
-    return out, entry, seg
-
-
-def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None,
-                     projection: str = "path"):
+def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None):
     """Find penetrating free vertices and their projections onto the pipe surfaces.
 
     Args:
@@ -130,22 +99,15 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             whose interior passes inside a pipe (sampled at 1/4, 1/2, 3/4) makes
             its free endpoint nearer the pipe a contact too. On meshes coarser
             than the pipe this closes the contact line that the vertex test misses.
-        X_prev: optional (n, 3) positions at the start of the load step. A free
-            vertex whose straight path from there passed through a pipe and left
-            it again (a load step too large for the pipe's diameter) is a hit too
-            (:func:`tunnelled`), projected to where it entered, with depth 2 R, so
-            that an adaptive schedule halves the step; with ``edges``, so is the
-            nearer free endpoint of an edge whose sample points' paths passed
-            through one (projected radially, as the edge test projects).
-        projection: with ``X_prev``, "path": a vertex that was outside its pipe
-            there and is inside now sticks where its path first touched the pipe
-            (:func:`first_touch`: no slip from the moment of contact); "radial": at
-            its radial projection, whose error grows with the penetration depth.
+        X_prev: optional (n, 3) positions at the start of the load step. A vertex
+            that was outside its pipe there and is inside now sticks where its
+            path first touched the pipe (:func:`first_touch`: no slip from the
+            moment of contact), instead of at its radial projection, whose error
+            grows with the penetration depth.
 
     Returns:
         (hit (n,) bool, projected (n, 3) positions for the hits, segment id (n,),
-        penetration depth R - d (n,), m (2 R for a tunnelled vertex); <= 0 means
-        no penetration).
+        penetration depth R - d (n,), m; <= 0 means no penetration).
         A hit is projected onto the pipe of its nearest segment; near a kink of
         a polyline a neighbouring segment can then be nearer by a few 1e-8 m
         (the polyline's angle squared times R), far below the 1e-6 m tolerance.
@@ -170,22 +132,9 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
     projected = np.where(hit[:, None], c + R[:, None] * direction, X)
     if X_prev is not None:
         X_prev = np.asarray(X_prev, dtype=np.float64).reshape(-1, 3)
-        if projection == "path":
-            inside = np.nonzero(hit & (d < R))[0]
-            d0, _, s0 = segment_distances(X_prev[inside], segments, within=reach)
-            crossed = inside[d0 >= seg_radius[s0]]
-            if crossed.size:
-                projected[crossed], s[crossed] = first_touch(X_prev[crossed], X[crossed], segments, seg_radius)
-        rest = np.nonzero(free & ~hit)[0]
-        through, entry, se = tunnelled(X_prev[rest], X[rest], segments, seg_radius)
-        t = rest[through]
-        hit[t], projected[t], s[t], depth[t] = True, entry[through], se[through], 2 * seg_radius[se[through]]
-        if edges is not None:  # a pipe between two vertices: the paths of the edge's sample points
-            keep = ~hit[pick] & free[pick]
-            for w in (0.25, 0.5, 0.75):
-                mix = lambda Y: (1 - w) * Y[a[keep]] + w * Y[b[keep]]
-                through, _, se = tunnelled(mix(X_prev), mix(X), segments, seg_radius)
-                v = pick[keep][through]
-                hit[v], depth[v] = True, 2 * seg_radius[se[through]]
-                projected[v] = c[v] + R[v, None] * direction[v]  # radially, as the edge test does
+        inside = np.nonzero(hit & (d < R))[0]
+        d0, _, s0 = segment_distances(X_prev[inside], segments, within=reach)
+        crossed = inside[d0 >= seg_radius[s0]]
+        if crossed.size:
+            projected[crossed], s[crossed] = first_touch(X_prev[crossed], X[crossed], segments, seg_radius)
     return hit, projected, s, np.where(free, depth, -np.inf)

@@ -168,13 +168,14 @@ class MachineRun:
         sol = self.solve(x, p, loose=True)
         if not sol.converged:
             return None, np.inf
-        hit, proj, seg, depth = self.project(np.asarray(sol.x), np.reshape(x, (-1, 3)))
+        hit, proj, seg, depth = self.project(np.asarray(sol.x))
         return sol, float(depth.max(initial=-np.inf))
 
     def project(self, X, X_prev=None):
         c = self.scene.contact
         return project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius, c.tolerance,
-                                self.mesh.edges if c.test == "edge" else None, X_prev, c.projection)
+                                self.mesh.edges if c.test == "edge" else None,
+                                X_prev if c.projection == "path" else None)
 
     def project_and_pin(self, sol, p, step_index, polish: bool = True, x_prev=None) -> Solution:
         """Project and pin penetrating vertices and re-solve until none penetrates.
