@@ -192,7 +192,7 @@ def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made,
     refit, fixed = found["refit"], found["fixed"]
     assert abs(refit.p - scene.pressure) < 0.5, refit.p
     assert np.allclose(refit.target.t, target.t, atol=1e-6) and np.allclose(refit.target.R, target.R, atol=1e-6)
-    assert abs(np.abs(refit.x - truth.x).max()) < 1e-6
+    assert np.abs(refit.x - truth.x).max() < 1e-6
     assert abs(fixed.p - scene.pressure) > 50.0, fixed.p  # the held pose biases p*
 
 
