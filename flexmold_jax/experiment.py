@@ -225,8 +225,9 @@ def check_panel_names(names):
 
 # DesignOptions annotations from_dict cannot use (``object``, bare ``tuple``) or that read better as Literals
 _DESIGN_HINTS = {
-    "h0": typing.Union[Literal["eq7"], float],
+    "h0": typing.Union[Literal["eq7", "search"], float],
     "p_bounds": tuple[float, float],
+    "h0_range": tuple[float, float],
     "icp_dofs": Literal["paper", "full"],
     "pressure_pose": Literal["refit", "fixed"],
 }
@@ -254,8 +255,8 @@ def design_options_from_dict(data, where: str = "design"):
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table, found {type(data).__name__}")
     h0 = data.get("h0", "eq7")
-    if not (h0 == "eq7" or (isinstance(h0, (int, float)) and not isinstance(h0, bool))):
-        raise ConfigError(f'{where}.h0: expected "eq7" or a centroid height in m, found {h0!r}')
+    if not (h0 in ("eq7", "search") or (isinstance(h0, (int, float)) and not isinstance(h0, bool))):
+        raise ConfigError(f'{where}.h0: expected "eq7", "search" or a centroid height in m, found {h0!r}')
     hints = typing.get_type_hints(DesignOptions)
     fields = [f for f in dataclasses.fields(DesignOptions) if f.init]
     spec = [(f.name, _DESIGN_HINTS.get(f.name, _loose(hints[f.name])), dataclasses.field(default=None)) for f in fields]
@@ -379,6 +380,7 @@ def summarize_design(design, label: str, seconds: float | None = None) -> dict:
     import numpy as np
     metrics = dict(design.metrics)
     return dict(panel=label, p_star_pa=float(design.p_star), h0_m=float(design.h0), h0_eq7_m=float(design.h0_eq7),
+                h0_search=list(getattr(design, "h0_search", ())),
                 steps=max(len(design.history) - 1, 0),
                 final_D=float(design.history[-1]["D"]) if design.history else None,
                 pose=dict(R=np.asarray(design.R).tolist(), t=np.asarray(design.t).tolist()),

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from flexmold_jax.machine import MembraneConfig, default_scene, project_to_pipes, segment_distances
-from flexmold_jax.machine.contact import first_touch
+from flexmold_jax.machine.contact import first_touch, path_depth
 from flexmold_jax.mesh import MeshError, banded_coordinates
 
 R = 0.0065
@@ -36,6 +36,20 @@ def test_projection_uses_the_path_only_for_vertices_that_crossed_during_the_step
     assert np.linalg.norm(path[0] - radial[0]) > 1e-3  # an oblique approach sticks well before the radial point
     d, _, _ = segment_distances(path[hit2], PIPE)
     assert np.allclose(d, R, atol=1e-12)
+
+
+def test_path_depth_sees_a_path_that_crosses_a_pipe_between_its_ends():
+    # three vertical paths 30 mm down past the pipe (axis z through the origin): through its axis,
+    # off-axis by x0 = 4 mm (deepest point R - x0), and clear of it (x0 = 8 mm > R)
+    x0 = np.array([0.0, 0.004, 0.008])
+    A = np.stack([x0, np.full(3, 0.015), np.zeros(3)], 1)
+    B = A - [0.0, 0.03, 0.0]
+    spacing = 1e-4  # samples 0.1 mm apart: the deepest one within 0.1 mm of the deepest point
+    depth = path_depth(A, B, np.ones(3, bool), PIPE, np.array([R]), spacing)
+    assert np.all(segment_distances(A, PIPE)[0] > R) and np.all(segment_distances(B, PIPE)[0] > R)  # ends outside
+    np.testing.assert_allclose(depth[:2], R - x0[:2], atol=spacing)
+    assert depth[2] < 0
+    assert np.all(path_depth(A, B, np.zeros(3, bool), PIPE, np.array([R]), spacing) == -np.inf)  # pinned: not sampled
 
 
 def test_banded_coordinates_resolve_the_bands_and_end_at_the_clamp():

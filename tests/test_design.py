@@ -196,6 +196,30 @@ def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made,
     assert abs(fixed.p - scene.pressure) > 50.0, fixed.p  # the held pose biases p*
 
 
+def test_height_search_lowers_boards_that_stand_too_high_back_to_the_made_height(made, reachable):
+    """h0 = "search" on a reachable target whose boards (and pose) start 10 mm too high.
+
+    Raised boards tension the membrane, so it sags too little: p* wants more suction than the
+    range allows and sits at its lower bound. The search lowers everything by one step, where
+    the machine's own membrane and pressure come back (D ~ 0, p* inside the range), and stops.
+    """
+    scene, truth = made
+    target = reachable[2]
+    up = np.array([0.0, 0.01, 0.0])
+    high = dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + up).tolist())), s.radius)
+                                                     for s in scene.supports))
+    opts = DesignOptions(h0="search", h0_step=0.01, h0_range=(0.0, 0.2), p_bounds=(-1200.0, -500.0), p_tol=1e-3,
+                         rounds=1, max_steps=0, verify=False)
+    design = optimize_supports(high, target.with_pose(target.R, target.t + up), opts)
+    tried = design.h0_search
+    assert [r["lift_m"] for r in tried] == [0.0, -0.01] and [r["chosen"] for r in tried] == [False, True]
+    assert tried[0]["p_star_pa"] == pytest.approx(-1200.0, abs=1e-3)  # the lower bound: more suction wanted
+    assert abs(tried[1]["p_star_pa"] - scene.pressure) < 0.5 and tried[1]["mae_mm"] < 1e-3
+    assert tried[1]["D"] < 1e-3 * tried[0]["D"]
+    np.testing.assert_allclose(design.target.t, target.t, atol=1e-6)
+    assert design.h0 == pytest.approx(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]), abs=1e-12)
+
+
 def test_a_membrane_on_no_support_is_a_clear_error(made, reachable):
     scene, truth = made
     with pytest.raises(ValueError, match="touches no support"):
@@ -251,7 +275,10 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
                                         (dict(max_restarts=True), "max_restarts"),
                                         (dict(trust_radius=1e-3, parametrization="vertex"), "curve"),
                                         (dict(pressure_pose="joint"), "pressure_pose"),
-                                        (dict(pressure_each_round=1), "pressure_each_round")])
+                                        (dict(pressure_each_round=1), "pressure_each_round"),
+                                        (dict(h0="high"), "h0"), (dict(h0=True), "h0"),
+                                        (dict(h0_step=0.0), "h0_step"),
+                                        (dict(h0_range=(0.1, 0.05)), "h0_range")])
 def test_design_options_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         DesignOptions(**bad)

@@ -1,4 +1,6 @@
 """The machine scene: contact, symmetry, sub-problems, sensor mode, analytic references, bad scenes."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -64,13 +66,23 @@ def test_mirror_symmetric_scene_gives_mirror_symmetric_membrane(scene, result):
 
 
 def test_flat_ring_gives_the_plain_pinned_static_solve():
+    """Flat boards 30 mm up, deflated to -600 Pa, 4 mm vertex spacing across the boards.
+
+    The membrane rests on top of all four boards (every contact above the centerlines) and the
+    result is the plain static solve with that pinned set. Without the test of the vertex paths
+    (``schedule.path_spacing = None``) the load steps carry the membrane through every board.
+    """
     ring = square_supports(height=0.03, sag_radius=1e9)  # flat boards
-    sc = default_scene(membrane=COARSE, supports=ring)
+    sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=None, band_edge=0.004).with_bands(ring),
+                       supports=ring)
     r = deflate(sc, p=-600.0)
+    assert min(np.sum(r.contact_curve == i) for i in range(4)) > 0
     sol = fm.solve_equilibrium(sc.mesh, sc.material_model, r.x, r.pinned, -600.0, sc.gravity)
     assert np.abs(sol.x - r.x).max() < 1e-9
     ys = np.array([ev["position"][1] for ev in r.events])
     assert np.all(ys > 0.03)  # the membrane lies on top of the flat boards
+    blind = deflate(dataclasses.replace(sc, schedule=Schedule(path_spacing=None)), p=-600.0)
+    assert not blind.contact.any() and np.all(blind.x[sc.panel_mask(), 1] < 0.03 - 0.0065)  # through the boards
 
 
 def test_interior_subproblem_reproduces_the_full_solve(scene, result):

@@ -31,7 +31,10 @@ Choices where the paper is silent or ambiguous (each an option):
   lambda/mu is below half the membrane span, where Eq. 7 has no real value and
   the curves would sit d/2 = 0.33 m above the clamp, out of the machine's
   reach. The default keeps Eq. 7 but clips h0 to ``max_h0`` (0.05 m), and the
-  clipping is reported; a number fixes h0.
+  clipping is reported; a number fixes h0. ``"search"`` starts there and moves
+  the boards by ``h0_step`` while p* sits at a bound of the machine's pressure
+  range (:func:`optimize_supports`): height and pressure both set how far the
+  membrane sags between the boards, and the machine's pressure range is narrow.
 * ``lambda_s`` (Eq. 16): the paper sets it to "the mean edge length" with an
   unstated Laplacian. Here L is the metric graph Laplacian of the design
   vertices (edge weights 1/|e|^2, units 1/m^2) and ``lambda_s = ell^2`` with the
@@ -133,8 +136,18 @@ class DesignOptions:
         step_length: the first global step moves the design vertices by at most this, m.
         max_halvings: backtracking halvings of a step before the loop stops.
         smoothing: smoothing length ell in mean edge lengths (lambda_s = ell^2, metric L); 0: none.
-        h0: "eq7" (Eq. 7 clipped to ``max_h0``) or a height in m for the curves' centroid.
+        h0: "eq7" (Eq. 7 clipped to ``max_h0``), a height in m for the curves' centroid, or
+            "search": start as "eq7", then raise the boards (and the panel) by ``h0_step``
+            while p* sits at the upper bound of ``p_bounds`` (the panel wants less suction
+            than the machine gives), lower them while it sits at the lower bound; stop when
+            p* lies inside the range, D (at p* and the fitted pose) stops falling, or the
+            next height leaves ``h0_range``. Each height tried costs one deflation.
         max_h0: highest centroid height Eq. 7 may give, m.
+        h0_step: height change per try of the "search", m.
+        h0_range: (lowest, highest) centroid height the "search" may try, m: the boards'
+            travel, which the paper does not give. Its Sec. 4.1 has the frames "below the
+            rest state of the membrane" (h0 < 0), its Sec. 4.2 (Eq. 7) above it; the default
+            allows both, 100 mm below the clamp plane to 125 mm above.
         icp: run the local (pose) step; icp_dofs: "paper" (3 DOF) or "full" (6 DOF).
         target_samples: target points per side of the panel's parameter grid.
         optimize_pressure: find p* (Eq. 11); False keeps ``scene.pressure``.
@@ -173,6 +186,8 @@ class DesignOptions:
     smoothing: float = 3.0
     h0: object = "eq7"
     max_h0: float = 0.05
+    h0_step: float = 0.025
+    h0_range: tuple = (-0.1, 0.125)
     icp: bool = True
     icp_dofs: str = "paper"
     target_samples: int = 41
@@ -212,9 +227,13 @@ class DesignOptions:
         need(self.max_restarts is None or (type(self.max_restarts) is int and self.max_restarts >= 1),
              f"max_restarts must be None or an integer >= 1, found {self.max_restarts!r}")
         need(self.smoothing >= 0 and self.curve_smoothing >= 0, "smoothing and curve_smoothing must be >= 0")
-        need(self.h0 == "eq7" or (isinstance(self.h0, (int, float)) and np.isfinite(self.h0)),
-             f"h0 must be 'eq7' or a height in m, found {self.h0!r}")
+        need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
+                                               and np.isfinite(self.h0)),
+             f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")
         need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
+        need(self.h0_step > 0, f"h0_step must be a positive length in m, found {self.h0_step}")
+        need(len(self.h0_range) == 2 and self.h0_range[0] < self.h0_range[1],
+             f"h0_range must be (lowest, highest) heights in m, found {self.h0_range}")
         need(self.icp_dofs in ("paper", "full"), f"icp_dofs must be 'paper' or 'full', found {self.icp_dofs!r}")
         need(self.pressure_pose in ("refit", "fixed"),
              f"pressure_pose must be 'refit' or 'fixed', found {self.pressure_pose!r}")
@@ -247,12 +266,15 @@ class MoldDesign:
             from :func:`optimize_supports`).
         verification: the re-simulation's :class:`DeflationResult`, or None.
         target: the :class:`Target` (panel frame points and the final pose).
-        h0: centroid height of the initial curves, m; h0_eq7: what Eq. 7 gave, m (NaN
-            without a Weingarten initialisation).
+        h0: centroid height of the initial curves, m (with ``h0 = "search"`` the one chosen);
+            h0_eq7: what Eq. 7 gave, m (NaN without a Weingarten initialisation).
         rounds: per design round, its "optimized" and "verification" metrics.
         verification_pose: (R, t) re-fitted by ICP to the re-simulated membrane, or None.
         chosen_round: the round returned (0-based; with ``keep_best`` the one that
             verified best, else the last).
+        h0_search: with ``h0 = "search"``, per height tried: its lift above the start
+            ("lift_m", m), "p_star_pa", "D" (m^2), "mae_mm" at p* and the fitted pose,
+            "chosen"; or "error" where its deflation failed.
     """
 
     curves: list
@@ -274,6 +296,7 @@ class MoldDesign:
     rounds: tuple = ()
     verification_pose: tuple | None = None
     chosen_round: int = 0
+    h0_search: tuple = ()
 
 
 def _supports(curves, radius) -> tuple[Support, ...]:
@@ -293,7 +316,7 @@ def initial_design(panel, scene: MachineScene, options: DesignOptions | None = N
     init = initial_supports(fit, panel, membrane_size=(scene.membrane.width, scene.membrane.depth),
                             contact_radius=R_c, plane_offset=opts.plane_offset, samples=opts.curve_samples)
     h0_eq7 = init.h0
-    h0 = min(h0_eq7, opts.max_h0) if opts.h0 == "eq7" else float(opts.h0)
+    h0 = min(h0_eq7, opts.max_h0) if opts.h0 in ("eq7", "search") else float(opts.h0)
     lift = np.array([0.0, h0 - h0_eq7, 0.0])
     init = dataclasses.replace(init, curves=[c + lift for c in init.curves], t=init.t + lift, h0=h0)
     posed = Target.from_panel(panel, init.R, init.t, samples=9).posed
@@ -692,7 +715,63 @@ def design_mold(panel, scene: MachineScene, options: DesignOptions | None = None
     seconds = time.perf_counter() - t0
     design = optimize_supports(scene0, target, opts, checkpoint=checkpoint, resume=resume)
     timings = dict(design.timings, weingarten=seconds, total=design.timings["total"] + seconds)
-    return dataclasses.replace(design, timings=timings, init=init, fit=fit, h0=float(init.h0), h0_eq7=float(h0_eq7))
+    lift = next((r["lift_m"] for r in design.h0_search if r["chosen"]), 0.0)
+    return dataclasses.replace(design, timings=timings, init=init, fit=fit, h0=float(init.h0 + lift),
+                               h0_eq7=float(h0_eq7))
+
+
+def _start(scene: MachineScene, target: Target, opts: DesignOptions):
+    """Deflate at ``scene.pressure``, build the loop on it, fit the pose and p*: (deflation, loop)."""
+    first = deflate(scene, p=scene.pressure, progress=opts.progress)
+    loop = _Loop(scene, first.x, first.pinned, first.contact_curve, first.pressure, target, opts, opts.trust_radius)
+    if opts.icp:
+        loop.icp()
+    if opts.optimize_pressure:
+        loop.optimal_pressure()
+    return first, loop
+
+
+def _lifted(scene: MachineScene, target: Target, dy: float):
+    """``scene`` with every support, and ``target`` with its pose, raised by ``dy``, m."""
+    up = np.array([0.0, dy, 0.0])
+    supports = _supports([s.array + up for s in scene.supports], scene.supports[0].radius)
+    return dataclasses.replace(scene, supports=supports), target.with_pose(target.R, target.t + up)
+
+
+def _height_search(scene: MachineScene, target: Target, opts: DesignOptions):
+    """The boards' height for ``h0 = "search"`` (see :class:`DesignOptions`), from the supports of ``scene``.
+
+    Returns (deflation, loop, scene, records) of the height chosen; ``records`` as
+    ``MoldDesign.h0_search``. A failed deflation at the first height is raised; at a
+    later one it ends the search.
+    """
+    lo, hi = opts.p_bounds
+    base = float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
+    records, best, lift, direction = [], None, 0.0, 0.0
+    while True:
+        sc, tg = _lifted(scene, target, lift)
+        try:
+            first, loop = _start(sc, tg, opts)
+        except (ValueError, ArithmeticError, RuntimeError) as err:
+            if best is None:
+                raise
+            records.append(dict(lift_m=lift, error=str(err).splitlines()[0], chosen=False))
+            break
+        D = loop.objective()
+        mae = table1_metrics(loop.x, sc.mesh.F, loop.target.posed)["mae_mm"]
+        records.append(dict(lift_m=lift, p_star_pa=float(loop.p), D=float(D), mae_mm=float(mae), chosen=False))
+        if best is not None and not D < best[-1]:
+            break
+        best = (first, loop, sc, len(records) - 1, D)
+        move = 1.0 if loop.p >= hi - opts.p_tol else -1.0 if loop.p <= lo + opts.p_tol else 0.0
+        if move == 0.0 or move == -direction:
+            break
+        direction, lift = move, lift + move * opts.h0_step
+        if not opts.h0_range[0] <= base + lift <= opts.h0_range[1]:
+            break
+    first, loop, sc, k, _ = best
+    records[k]["chosen"] = True
+    return first, loop, sc, tuple(records)
 
 
 def optimize_supports(scene: MachineScene, target: Target, options: DesignOptions | None = None, *,
@@ -714,15 +793,12 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     saved = _load_checkpoint(checkpoint) if (resume and checkpoint is not None) else None
     t1 = time.perf_counter()
     if saved is None:
-        first = deflate(scene0, p=scene.pressure, progress=opts.progress)
-        loop = _Loop(scene0, first.x, first.pinned, first.contact_curve, first.pressure, target, opts,
-                     opts.trust_radius)
-        if opts.icp:
-            loop.icp()
-        if opts.optimize_pressure:
-            loop.optimal_pressure()
+        if opts.h0 == "search":
+            first, loop, scene0, searched = _height_search(scene0, target, opts)
+        else:
+            (first, loop), searched = _start(scene0, target, opts), ()
         state = dict(round=0, step=0, eta=None, history=[], metrics={"initial": metric(loop.x, loop.target)},
-                     radius=opts.trust_radius, restarts=0, stepped=False,
+                     radius=opts.trust_radius, restarts=0, stepped=False, h0_search=list(searched),
                      start=(first.x, first.pinned, first.contact_curve, first.pressure))  # what the loop is built on
         state["history"].append(dict(round=0, step=0, D=loop.objective(), eta=0.0, halvings=0,
                                      pose=_pose(loop.target), mae_mm=state["metrics"]["initial"]["mae_mm"],
@@ -831,9 +907,12 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         best = last = outcome()
     out = best if opts.keep_best else last
     tg = out["target"]
+    searched = tuple(state.get("h0_search", ()))
+    lift = next((r["lift_m"] for r in searched if r["chosen"]), 0.0)
     return MoldDesign(out["curves"], out["p"], tg.R, tg.t, out["scene"], out["x"], out["metrics"],
                       tuple(state["history"]), tuple(snapshots), timings, None, None, out["verification"], tg,
-                      h_start, float("nan"), tuple(state.get("rounds", ())), out["vpose"], out["round"])
+                      h_start + lift, float("nan"), tuple(state.get("rounds", ())), out["vpose"], out["round"],
+                      searched)
 
 
 def _optax(opts: DesignOptions):
@@ -853,7 +932,7 @@ def _save_checkpoint(path, state, loop: _Loop, snapshots, best=None):
     x0, pinned, curve, p = state["start"]
     meta = dict(round=state["round"], step=state["step"], eta=state["eta"], history=state["history"],
                 metrics=state["metrics"], rounds=state.get("rounds", []), p=loop.p, radius=state.get("radius"),
-                restarts=state["restarts"], stepped=state["stepped"], mu=loop.mu,
+                restarts=state["restarts"], stepped=state["stepped"], mu=loop.mu, h0_search=state.get("h0_search", []),
                 R=np.asarray(loop.target.R).tolist(), t=np.asarray(loop.target.t).tolist(),
                 n_curves=len(loop.scene.supports))
     arrays = {f"support_{i}": s.array for i, s in enumerate(loop.scene.supports)}
@@ -901,7 +980,7 @@ def _restore(saved, scene0, target, opts):
     state = dict(round=meta["round"], step=meta["step"], eta=meta["eta"], history=meta["history"],
                  metrics=meta["metrics"], rounds=meta["rounds"], radius=meta.get("radius"),
                  restarts=meta.get("restarts", 0), stepped=meta.get("stepped", False),
-                 start=(saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"]))
+                 h0_search=meta.get("h0_search", []), start=(saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"]))
     best = None
     if "best" in meta:
         b = meta["best"]

@@ -18,6 +18,7 @@ Files
       "p_star_pa": float,                 # optimal pressure, Pa (< 0: suction)
       "steps": int,                       # accepted local-global steps (len(history) - 1)
       "h0_m": float, "h0_eq7_m": float,   # curve-centroid height used / given by Eq. 7
+      "h0_search": [{"lift_m", "p_star_pa", "D", "mae_mm", "chosen"}],  # h0 = "search": heights tried
       "pose": {"R": 3x3, "t_m": 3},       # final panel pose, machine = R y + t
       "timings_s": {phase: seconds},
       "history": [{"step", "D_m2", "mae_mm", "boundary_mae_mm", "eta", "halvings",
@@ -254,6 +255,7 @@ def _metrics_json(design) -> dict:
         "steps": max(len(design.history) - 1, 0),
         "h0_m": float(design.h0),
         "h0_eq7_m": float(design.h0_eq7),
+        "h0_search": list(getattr(design, "h0_search", ())),
         "pose": {"R": np.asarray(design.R, float), "t_m": np.asarray(design.t, float)},
         "timings_s": {str(k): float(v) for k, v in (design.timings or {}).items()},
         "history": _history(design),

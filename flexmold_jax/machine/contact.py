@@ -87,6 +87,28 @@ def first_touch(X_from, X_to, segments, seg_radius, iterations: int = 40):
     return c + seg_radius[s][:, None] * (P - c) / np.maximum(d, 1e-300)[:, None], s
 
 
+def path_depth(X_from, X_to, free, segments, seg_radius, spacing: float):
+    """How deep the straight path X_from -> X_to (n, 3) of each free vertex went into a pipe.
+
+    The paths are sampled every ``spacing`` m or closer, their end points excluded (those are
+    :func:`project_to_pipes`'s test). A path that enters a pipe and leaves it again within one
+    load step is a membrane passing through a board, which a test of the end points cannot see.
+    Returns (n,) the largest R - d over the samples, m (-inf where nothing was sampled).
+    """
+    X_from, X_to = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in (X_from, X_to))
+    out = np.full(X_to.shape[0], -np.inf)
+    move = np.linalg.norm(X_to - X_from, axis=1)
+    k = np.nonzero(np.asarray(free) & (move > spacing))[0]
+    if k.size == 0:
+        return out
+    m = int(np.ceil(move[k].max() / spacing))
+    for j in range(1, m):
+        d, _, s = segment_distances(X_from[k] + (j / m) * (X_to[k] - X_from[k]), segments,
+                                    within=float(seg_radius.max()))
+        out[k] = np.maximum(out[k], seg_radius[s] - d)
+    return out
+
+
 def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None):
     """Find penetrating free vertices and their projections onto the pipe surfaces.
 

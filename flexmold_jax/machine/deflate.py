@@ -20,7 +20,7 @@ from ..energy.gravity import vertex_areas
 from ..energy.shell import terms_for
 from ..solve.newton import FactorReuse, NewtonOptions, newton_solve
 from ..solve.solution import Solution
-from .contact import project_to_pipes, segment_distances
+from .contact import path_depth, project_to_pipes, segment_distances
 from .scene import MachineScene
 
 __all__ = ["Sensor", "DeflationResult", "DeflationError", "deflate", "height_at", "panel_load", "MachineRun"]
@@ -164,11 +164,16 @@ class MachineRun:
                              "too high (lower them, or raise schedule.max_inflate_pressure)")
 
     def step_to(self, x, p, step_index):
-        """Solve at pressure p from x with contact; returns (solution, depth before projection) or None."""
+        """Solve at pressure p from x; returns (solution, deepest penetration before projection, m),
+        along the vertex paths too (``schedule.path_spacing``), or (None, inf)."""
         sol = self.solve(x, p, loose=True)
         if not sol.converged:
             return None, np.inf
-        hit, proj, seg, depth = self.project(np.asarray(sol.x))
+        X = np.asarray(sol.x)
+        depth = self.project(X)[3]
+        spacing = self.scene.schedule.path_spacing
+        if spacing is not None:
+            depth = np.maximum(depth, path_depth(x, X, ~self.pinned, self.segments, self.seg_radius, spacing))
         return sol, float(depth.max(initial=-np.inf))
 
     def project(self, X, X_prev=None):

@@ -178,6 +178,11 @@ class Schedule:
             a pipe is retried at half the step, m. The default 0.3 mm is converged
             on the default scene: 0.1 mm moved the panel centre by 0.008 mm, while
             1.5 mm put it 0.34 mm lower (``docs/machine.md``).
+        path_spacing: the path of every free vertex over a load step is sampled this
+            often, m, and a path that went deeper than ``max_penetration`` into a pipe
+            halves the step too, even where it ends outside again: a step that carries the
+            membrane through a board (more than 2R = 13 mm in one step, low boards) is
+            otherwise not seen. None: only the end points are tested.
         adaptive: halve/grow steps (False: fixed steps of ``step``).
     """
 
@@ -187,6 +192,7 @@ class Schedule:
     step: float = 200.0
     min_step: float = 2.0
     max_penetration: float = 0.0003
+    path_spacing: float | None = 0.0015
     adaptive: bool = True
 
     def __post_init__(self):
@@ -194,6 +200,8 @@ class Schedule:
                  f"need 0 < inflate_pressure <= max_inflate_pressure, found {self.inflate_pressure}, {self.max_inflate_pressure}")
         _require(self.step > 0 and 0 < self.min_step <= self.step, f"need 0 < min_step <= step, found {self.min_step}, {self.step}")
         _require(self.max_penetration > 0 and self.clearance >= 0, "max_penetration must be > 0 and clearance >= 0")
+        _require(self.path_spacing is None or self.path_spacing > 0,
+                 f"path_spacing must be None or a positive length in m, found {self.path_spacing}")
 
 
 @dataclass(frozen=True)
