@@ -715,8 +715,7 @@ def design_mold(panel, scene: MachineScene, options: DesignOptions | None = None
     seconds = time.perf_counter() - t0
     design = optimize_supports(scene0, target, opts, checkpoint=checkpoint, resume=resume)
     timings = dict(design.timings, weingarten=seconds, total=design.timings["total"] + seconds)
-    lift = next((r["lift_m"] for r in design.h0_search if r["chosen"]), 0.0)
-    return dataclasses.replace(design, timings=timings, init=init, fit=fit, h0=float(init.h0 + lift),
+    return dataclasses.replace(design, timings=timings, init=init, fit=fit, h0=float(init.h0 + _chosen_lift(design.h0_search)),
                                h0_eq7=float(h0_eq7))
 
 
@@ -729,6 +728,16 @@ def _start(scene: MachineScene, target: Target, opts: DesignOptions):
     if opts.optimize_pressure:
         loop.optimal_pressure()
     return first, loop
+
+
+def _support_height(scene: MachineScene) -> float:
+    """Mean height y of the support centerlines' points, m."""
+    return float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
+
+
+def _chosen_lift(records) -> float:
+    """The lift of the height the search kept (``MoldDesign.h0_search``), m; 0 without a search."""
+    return next((r["lift_m"] for r in records if r["chosen"]), 0.0)
 
 
 def _lifted(scene: MachineScene, target: Target, dy: float):
@@ -746,7 +755,7 @@ def _height_search(scene: MachineScene, target: Target, opts: DesignOptions):
     later one it ends the search.
     """
     lo, hi = opts.p_bounds
-    base = float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
+    base = _support_height(scene)
     records, best, lift, direction = [], None, 0.0, 0.0
     while True:
         sc, tg = _lifted(scene, target, lift)
@@ -786,7 +795,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     timings = dict(weingarten=0.0, forward=0.0, optimize=0.0, extract=0.0, verify=0.0)
     t0 = time.perf_counter()
     scene0 = scene
-    h_start = float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
+    h_start = _support_height(scene)
     bbox = np.ptp(target.points, axis=0)
     metric = lambda x, tg: table1_metrics(x, scene0.mesh.F, tg.posed, bbox=bbox)
 
@@ -908,10 +917,9 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     out = best if opts.keep_best else last
     tg = out["target"]
     searched = tuple(state.get("h0_search", ()))
-    lift = next((r["lift_m"] for r in searched if r["chosen"]), 0.0)
     return MoldDesign(out["curves"], out["p"], tg.R, tg.t, out["scene"], out["x"], out["metrics"],
                       tuple(state["history"]), tuple(snapshots), timings, None, None, out["verification"], tg,
-                      h_start + lift, float("nan"), tuple(state.get("rounds", ())), out["vpose"], out["round"],
+                      h_start + _chosen_lift(searched), float("nan"), tuple(state.get("rounds", ())), out["vpose"], out["round"],
                       searched)
 
 
