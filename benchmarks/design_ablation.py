@@ -39,10 +39,11 @@ VARIANTS = {
 }
 
 
-def reachable_problem(edge=0.015, pose=None):
+def reachable_problem(edge=0.015, pose=None, band_edge=None):
     """(true scene, start scene with wrong boards, target). ``pose``: (R, t), the target's panel frame
-    moved by it (machine = R y + t); None: the identity."""
-    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
+    moved by it (machine = R y + t); None: the identity. ``band_edge``: mesh edge across the boards, m
+    (None: no bands, as in the tests)."""
+    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=band_edge),
                           supports=square_supports(corner_gap=0.015))  # as in tests/test_design.py
     truth = deflate(scene)
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)

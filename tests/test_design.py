@@ -8,7 +8,9 @@ known pose. Starting from boards lifted or lowered by up to 0.8 mm:
   model of the membrane within 0.01 mm of the target;
 * with a trust radius (``DesignOptions.trust_radius``), rounds that each end in a
   re-simulation from scratch must bring the machine itself close to the target, and
-  within 0.1 mm of what the loop believed.
+  within 0.1 mm of what the loop believed; on this coarse CI mesh (no bands across the
+  boards) the machine map jumps by about 0.05 mm, and a slow test runs the same problem
+  with 4 mm bands, where the machine must verify below 0.01 mm.
 
 Pose and pressure are held at their true values here: tilting the panel and tilting the
 boards, or lifting all four boards and changing p, trade off against each other (ICP on
@@ -45,7 +47,10 @@ def made():
 @pytest.fixture(scope="module")
 def reachable(made):
     """(true scene, start scene with wrong boards, target)."""
-    scene, truth = made
+    return _reachable(*made)
+
+
+def _reachable(scene, truth):
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
     R_true, t_true = rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0])
     # panel-frame points y with R_true y + t_true = the machine's membrane
@@ -108,7 +113,8 @@ def test_trust_radius_bounds_the_boards(reachable, trusted):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 7 acceptance not met: the re-simulated membrane matches, but the boards "
-                                       "drift 3-4 mm along the near-null direction (session 6, trust radius 1 mm)")
+                                       "drift 3-4 mm along the near-null direction (session 6, trust radius 1 mm; "
+                                       "0.18-0.33 mm with 4 mm bands, session 10)")
 def test_reachable_boards_are_recovered_within_0_1_mm(reachable, trusted):
     from flexmold_jax.design.curves import arc_parameter
 
@@ -116,6 +122,21 @@ def test_reachable_boards_are_recovered_within_0_1_mm(reachable, trusted):
     drift = [float(np.linalg.norm(c - arc_parameter(s.array, c)[1], axis=1).max())
              for c, s in zip(trusted.curves, scene.supports)]
     assert max(drift) < 1e-4, drift
+
+
+@pytest.mark.slow
+def test_reachable_target_on_a_banded_mesh_verifies_below_0_01_mm():
+    """The same problem with 4 mm bands across the boards. Without bands a 20 mm vertex sticks
+    millimetres elsewhere on the bullnose when its load step changes (benchmarks/lift_response.py),
+    which sets the noise floor of the verification above (about 0.05 mm); with bands the map is smooth.
+    Measured 0.0052 mm verified (round 3 of 5), 7e-6 mm optimised, boards within 0.33 mm (started
+    0.8 mm off), 811 s beside two other design runs (session 10)."""
+    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=0.004),
+                          supports=square_supports(corner_gap=0.015))
+    _, start, target = _reachable(scene, deflate(scene))
+    design = optimize_supports(start, target, dataclasses.replace(TRUSTED, rounds=6))
+    ver, opt = (design.metrics[k]["mae_mm"] for k in ("verification", "optimized"))
+    assert ver < 0.01 and opt < 0.01, (ver, opt)
 
 
 def test_objective_decreases_monotonically(frozen, trusted):
@@ -160,17 +181,39 @@ def test_resume_restores_the_best_round(reachable, trusted, trusted_checkpoint, 
 
 def test_max_restarts_ends_the_run(reachable, monkeypatch):
     """With a stub machine that always makes the same membrane, no round verifies better than
-    the first, so each later round is a restart (radius halved); two in a row end the run."""
+    the first, so each later round is a restart; two in a row end the run. A restart's radius is
+    half the discarded round's largest node move (a 10 mm radius does not bind the first step,
+    so halving the radius alone would repeat the discarded round)."""
     import flexmold_jax.design.mold as mold
 
     _, start, target = reachable
     same = deflate(start)
     monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False: same)
-    opts = DesignOptions(rounds=6, trust_radius=1e-3, verify=True, **dict(GN, max_steps=1))
+    opts = DesignOptions(rounds=6, trust_radius=1e-2, verify=True, **dict(GN, max_steps=1))
     design = optimize_supports(start, target, opts)
     verified = [r["verification"]["mae_mm"] for r in design.rounds]
     # (the ICP re-fit from each round's pose differs by ~1e-8 mm: not an improvement)
     assert len(verified) == 3 and np.ptp(verified) < 1e-6 and design.chosen_round == 0, verified
+    radius, moved = ([r[k] for r in design.rounds] for k in ("trust_radius_m", "moved_m"))
+    assert radius[:2] == [1e-2, 1e-2] and 0 < moved[1] < 0.9e-2, (radius, moved)  # not bound: measured 5.9 mm
+    assert radius[2] == pytest.approx(0.5 * moved[1], rel=1e-12) and 0 < moved[2] <= radius[2] * (1 + 1e-12)
+
+
+def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, monkeypatch):
+    """A stub machine whose membranes approach the target by 50, 60 and then 1 percent: with
+    round_tol = 0.05 the third round's small gain ends the run (of 6 rounds)."""
+    import flexmold_jax.design.mold as mold
+
+    scene, truth = made
+    _, start, target = reachable
+    off = deflate(start)
+    shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
+    monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False: dataclasses.replace(
+        off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
+    opts = DesignOptions(rounds=6, trust_radius=1e-3, verify=True, round_tol=0.05, **dict(GN, max_steps=1))
+    verified = [r["verification"]["mae_mm"] for r in optimize_supports(start, target, opts).rounds]
+    gains = -np.diff(verified) / verified[:-1]
+    assert len(verified) == 3 and gains[0] > 0.05 and 0 < gains[1] < 0.05, verified
 
 
 def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made, reachable):
@@ -227,6 +270,18 @@ def test_a_membrane_on_no_support_is_a_clear_error(made, reachable):
               DesignOptions())
 
 
+def test_a_failed_relaxation_at_p_star_is_an_error_not_a_missing_membrane(made, reachable, monkeypatch):
+    import flexmold_jax.design.mold as mold
+
+    scene, truth = made
+    loop = _Loop(scene, truth.x, truth.pinned, truth.contact_curve, scene.pressure, reachable[2], DesignOptions(icp=False))
+    monkeypatch.setattr(mold, "secant_minimize", lambda f, p0, *args: (p0 - 10.0, []))
+    monkeypatch.setattr(_Loop, "relax", lambda self, x, p=None: None)
+    with pytest.raises(RuntimeError, match="p\\* = -1010 Pa"):
+        loop.optimal_pressure()
+    assert loop.x is not None and loop.p == scene.pressure  # the loop's state is left as it was
+
+
 def test_contact_follow_maps():
     from flexmold_jax.design.mold import contact_follow
 
@@ -278,7 +333,9 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
                                         (dict(pressure_each_round=1), "pressure_each_round"),
                                         (dict(h0="high"), "h0"), (dict(h0=True), "h0"),
                                         (dict(h0_step=0.0), "h0_step"),
-                                        (dict(h0_range=(0.1, 0.05)), "h0_range")])
+                                        (dict(h0_range=(0.1, 0.05)), "h0_range"),
+                                        (dict(h0="search", optimize_pressure=False), "optimize_pressure"),
+                                        (dict(round_tol=1.0), "round_tol"), (dict(round_tol=-0.1), "round_tol")])
 def test_design_options_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         DesignOptions(**bad)

@@ -206,6 +206,13 @@ def test_fig11_steps():
     assert report.fig11_steps(40) == [0, 4, 10, 20, 40]
     assert report.fig11_steps(2) == [0, 1, 2]
 
+    # N of the row is the last step of the round returned, not of the discarded rounds after it
+    rounds = [0, 0, 0, 1, 1, 1, 2, 2]  # history: the start, two steps in round 0, three in 1, two in 2
+    d = types.SimpleNamespace(history=[dict(round=r) for r in rounds], snapshots=[None] * len(rounds), chosen_round=1)
+    assert report._last_step(d) == 5
+    assert report._last_step(types.SimpleNamespace(**{**vars(d), "chosen_round": 2})) == 7
+    assert report._last_step(types.SimpleNamespace(**{**vars(d), "chosen_round": None})) == 7
+
 
 def test_unverified_design(design, tmp_path):
     plain = types.SimpleNamespace(**{**vars(design), "verification": None,

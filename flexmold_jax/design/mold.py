@@ -126,12 +126,17 @@ class DesignOptions:
             started (None: no limit; curve mode). The frozen-contact model is trusted
             only this far. A round whose re-simulation verifies no better than the best
             round so far (by more than 1e-6 mm) is discarded: the next round restarts
-            from the best round's machine state with the radius halved (a trust-region
-            method, the machine as the truth).
+            from the best round's machine state with the radius set to half the largest
+            node move of the discarded round (a trust-region method, the machine as the
+            truth; halving the radius alone would repeat the discarded round exactly when
+            the radius did not bind it).
         max_restarts: with a ``trust_radius``, stop after this many restarts in a row
             (rounds that verified no better than the best); None: run all ``rounds``. Below
             the machine's own noise floor smaller radii only spend deflations (the
             reachable test target: 0.10 and 0.15 mm after the best 0.046 mm).
+        round_tol: stop the rounds when one verifies better than the best before it by
+            less than this share of that best MAE (None: run all ``rounds``). Each round
+            costs a deflation; on TP1 the rounds after the second gain under 1% each.
         rel_tol: stop when a step lowers D by less than this share.
         step_length: the first global step moves the design vertices by at most this, m.
         max_halvings: backtracking halvings of a step before the loop stops.
@@ -180,6 +185,7 @@ class DesignOptions:
     curve_directions: str = "plane"
     trust_radius: float | None = None
     max_restarts: int | None = 2
+    round_tol: float | None = None
     rel_tol: float = 1e-3
     step_length: float = 1e-3
     max_halvings: int = 6
@@ -226,12 +232,17 @@ class DesignOptions:
              "trust_radius needs parametrization = 'curve' (it bounds the centerline nodes)")
         need(self.max_restarts is None or (type(self.max_restarts) is int and self.max_restarts >= 1),
              f"max_restarts must be None or an integer >= 1, found {self.max_restarts!r}")
+        need(self.round_tol is None or (isinstance(self.round_tol, (int, float)) and not isinstance(self.round_tol, bool)
+                                        and 0 <= self.round_tol < 1),
+             f"round_tol must be None or a share in [0, 1), found {self.round_tol!r}")
         need(self.smoothing >= 0 and self.curve_smoothing >= 0, "smoothing and curve_smoothing must be >= 0")
         need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
                                                and np.isfinite(self.h0)),
              f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")
         need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
         need(self.h0_step > 0, f"h0_step must be a positive length in m, found {self.h0_step}")
+        need(self.h0 != "search" or self.optimize_pressure,
+             "h0 = 'search' moves the boards while p* sits on a bound of p_bounds: it needs optimize_pressure = true")
         need(len(self.h0_range) == 2 and self.h0_range[0] < self.h0_range[1],
              f"h0_range must be (lowest, highest) heights in m, found {self.h0_range}")
         need(self.icp_dofs in ("paper", "full"), f"icp_dofs must be 'paper' or 'full', found {self.icp_dofs!r}")
@@ -268,7 +279,8 @@ class MoldDesign:
         target: the :class:`Target` (panel frame points and the final pose).
         h0: centroid height of the initial curves, m (with ``h0 = "search"`` the one chosen);
             h0_eq7: what Eq. 7 gave, m (NaN without a Weingarten initialisation).
-        rounds: per design round, its "optimized" and "verification" metrics.
+        rounds: per design round, its "optimized" and "verification" metrics; with a
+            trust radius also "trust_radius_m" and "moved_m" (the largest node move), m.
         verification_pose: (R, t) re-fitted by ICP to the re-simulated membrane, or None.
         chosen_round: the round returned (0-based; with ``keep_best`` the one that
             verified best, else the last).
@@ -498,7 +510,10 @@ class _Loop:
             return self.value_grad("p", q)
 
         p, history = secant_minimize(value_grad, self.p, self.opts.p_bounds, self.opts.p_tol, 25)
-        self.x, self.p = self.relax(self.x, p), p
+        x = self.relax(self.x, p)
+        if x is None:
+            raise RuntimeError(f"interior solve failed at p* = {p:g} Pa")
+        self.x, self.p = x, p
         if refit:
             self.icp()
         return p, history
@@ -884,23 +899,32 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                        dofs=opts.icp_dofs)
         vpose = (res.R, res.t)
         state["metrics"]["verification"] = metric(verification.x, loop.target.with_pose(res.R, res.t))
+        moved = None if loop.radius is None else float(np.max(np.linalg.norm(loop.nodes - loop.nodes0, axis=1)))
         state.setdefault("rounds", []).append(dict(optimized=state["metrics"]["optimized"],
-                                                   verification=state["metrics"]["verification"]))
+                                                   verification=state["metrics"]["verification"],
+                                                   trust_radius_m=loop.radius, moved_m=moved))
         timings["verify"] += time.perf_counter() - t4
         mae = state["metrics"]["verification"]["mae_mm"]
         last = dict(mae=mae, **outcome())
         improved = best is None or mae < best["mae"] - 1e-6  # 1 nm: ICP re-fits differ by ~1e-8 mm
+        settled = (improved and best is not None and opts.round_tol is not None
+                   and best["mae"] - mae < opts.round_tol * best["mae"])
         if improved:
             best = last
         radius = state.get("radius")
         state["restarts"] = 0 if improved or radius is None else state["restarts"] + 1
-        if state["round"] + 1 >= opts.rounds or (opts.max_restarts is not None and state["restarts"] >= opts.max_restarts):
+        if (settled or state["round"] + 1 >= opts.rounds
+                or (opts.max_restarts is not None and state["restarts"] >= opts.max_restarts)):
             break
         # next round: continue from the machine's own state with the extracted pipes; with a trust
-        # radius, a round that verified worse is discarded (restart from the best one, radius halved)
+        # radius, a round that verified worse is discarded (restart from the best one, radius reduced)
         src = last
         if radius is not None and not improved:
-            radius, src = 0.5 * radius, best
+            # half the discarded round's largest node move: half the radius alone repeats that
+            # round exactly when the radius did not bind it
+            if moved == 0.0:
+                break  # the round moved nothing: no smaller radius changes it
+            radius, src = 0.5 * moved, best
         ver = src["verification"]
         state.update(round=state["round"] + 1, step=0, eta=None, radius=radius, stepped=False,
                      start=(ver.x, ver.pinned, ver.contact_curve, src["p"]))

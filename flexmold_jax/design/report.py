@@ -24,7 +24,8 @@ Files
       "history": [{"step", "D_m2", "mae_mm", "boundary_mae_mm", "eta", "halvings",
                    "seconds", "pose"}],   # mae_mm of step 0 = initial["mae_mm"]
       "weingarten": {"lam", "mu", "p", "rms_distance_m"},
-      "rounds": [{"optimized": {...}, "verification": {...}}],  # every design round
+      "rounds": [{"optimized": {...}, "verification": {...},   # every design round
+                  "trust_radius_m", "moved_m"}],                  # (None without a trust radius)
       "chosen_round": int                 # the round reported above (0-based)
     }
 
@@ -97,7 +98,7 @@ Figures (``figures=True``; matplotlib through its Agg canvas, pyvista off-screen
   ``fig11_row.png``: as one row of the paper's Fig. 11, the closest-point
   projection of the target panel onto the membrane (the membrane's panel
   region) for the snapshots at steps 0 (initialisation), N/10, N/4, N/2 and N
-  (rounded, unique), coloured by the distance to the target with a common
+  (rounded, unique; N: the last step of the round returned), coloured by the distance to the target with a common
   scale, mm; each with the pose of its step. Rendered with pyvista; if that
   fails, a matplotlib top-view tri-plot is drawn instead and a
   ``RuntimeWarning`` says so.
@@ -346,8 +347,17 @@ def _save(fig, path) -> Path:
     return Path(path)
 
 
+def _last_step(design) -> int:
+    """Snapshot index of the returned design: the last step of its round (later, discarded
+    rounds are not part of the path to it); the last snapshot where rounds are not recorded."""
+    hist, r = design.history, getattr(design, "chosen_round", None)
+    if r is None or len(hist) != len(design.snapshots):
+        return len(design.snapshots) - 1
+    return max(k for k, h in enumerate(hist) if isinstance(h, dict) and h.get("round", 0) <= r)
+
+
 def _fig11_data(design, F):
-    N = len(design.snapshots) - 1
+    N = _last_step(design)
     rows = []
     for k in fig11_steps(N):
         R, t = _step_pose(design, k)
