@@ -114,7 +114,7 @@ def test_trust_radius_bounds_the_boards(reachable, trusted):
 
 @pytest.mark.xfail(strict=True, reason="issue 7 acceptance not met: the re-simulated membrane matches, but the boards "
                                        "drift 3-4 mm along the near-null direction (session 6, trust radius 1 mm; "
-                                       "0.18-0.33 mm with 4 mm bands, session 10)")
+                                       "0.2-0.35 mm with 4 mm bands, session 10)")
 def test_reachable_boards_are_recovered_within_0_1_mm(reachable, trusted):
     from flexmold_jax.design.curves import arc_parameter
 
@@ -129,8 +129,8 @@ def test_reachable_target_on_a_banded_mesh_verifies_below_0_01_mm():
     """The same problem with 4 mm bands across the boards. Without bands a 20 mm vertex sticks
     millimetres elsewhere on the bullnose when its load step changes (benchmarks/lift_response.py),
     which sets the noise floor of the verification above (about 0.05 mm); with bands the map is smooth.
-    Measured 0.0052 mm verified (round 3 of 5), 7e-6 mm optimised, boards within 0.33 mm (started
-    0.8 mm off), 811 s beside two other design runs (session 10)."""
+    Measured 0.0052 mm verified (round 3 of 5), 7e-6 mm optimised, boards within 0.32 mm (started
+    0.8 mm off), 452 s alone (session 10)."""
     scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=0.004),
                           supports=square_supports(corner_gap=0.015))
     _, start, target = _reachable(scene, deflate(scene))
@@ -204,7 +204,7 @@ def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, monkeypa
     round_tol = 0.05 the third round's small gain ends the run (of 6 rounds)."""
     import flexmold_jax.design.mold as mold
 
-    scene, truth = made
+    _, truth = made
     _, start, target = reachable
     off = deflate(start)
     shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
