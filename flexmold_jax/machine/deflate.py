@@ -163,7 +163,7 @@ class MachineRun:
         raise DeflationError(f"inflation up to {sched.max_inflate_pressure:g} Pa does not clear the supports: they stand "
                              "too high (lower them, or raise schedule.max_inflate_pressure)")
 
-    def step_to(self, x, p, step_index):
+    def step_to(self, x, p):
         """Solve at pressure p from x; returns (solution, deepest penetration before projection, m),
         along the vertex paths too (``schedule.path_spacing``), or (None, inf)."""
         sol = self.solve(x, p, loose=True)
@@ -220,7 +220,7 @@ class MachineRun:
         p = p_from
         while p > p_to + 1e-9:
             p_next = max(p - step, p_to)
-            trial, depth = self.step_to(sol.x, p_next, len(self.steps))
+            trial, depth = self.step_to(sol.x, p_next)
             too_deep = sched.adaptive and depth > sched.max_penetration
             if (trial is None or too_deep) and step > sched.min_step * (1 + 1e-9):
                 step = max(step / 2, sched.min_step)
@@ -329,7 +329,7 @@ def _sensor_descent(run: MachineRun, sol, p_inf, sensor: Sensor):
         mid = min(max(mid, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
         run.pinned, run.curve = prev["pinned"].copy(), prev["curve"].copy()
         del run.events[prev["n_events"]:]
-        trial, _ = run.step_to(prev["sol"].x, mid, len(run.steps))
+        trial, _ = run.step_to(prev["sol"].x, mid)
         if trial is None:
             raise DeflationError(f"Newton failed at {mid:g} Pa during the sensor search")
         trial = run.project_and_pin(trial, mid, len(run.steps), x_prev=np.asarray(prev["sol"].x))
