@@ -39,18 +39,26 @@ VARIANTS = {
 }
 
 
+def reachable_scene(edge=0.015, band_edge=None):
+    """The scene of the reachable problem (as in tests/test_design.py): boards 15 mm short of the
+    corners. ``band_edge``: mesh edge across the boards, m (None: no bands, as in the tests)."""
+    return default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=band_edge),
+                         supports=square_supports(corner_gap=0.015))
+
+
+def lifted(scene, lifts):
+    """``scene`` with board i raised by lifts[i], m."""
+    return dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
+                                                     for s, d in zip(scene.supports, lifts)))
+
+
 def reachable_problem(edge=0.015, pose=None, band_edge=None):
     """(true scene, start scene with wrong boards, target). ``pose``: (R, t), the target's panel frame
-    moved by it (machine = R y + t); None: the identity. ``band_edge``: mesh edge across the boards, m
-    (None: no bands, as in the tests)."""
-    scene = default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=band_edge),
-                          supports=square_supports(corner_gap=0.015))  # as in tests/test_design.py
+    moved by it (machine = R y + t); None: the identity. ``band_edge``: as :func:`reachable_scene`."""
+    scene = reachable_scene(edge, band_edge)
     truth = deflate(scene)
     inside = (np.abs(truth.x[:, 0]) <= 0.09) & (np.abs(truth.x[:, 2]) <= 0.09)
-    lifts = (0.0008, -0.0005, 0.0004, 0.0)
-    wrong = tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
-                  for s, d in zip(scene.supports, lifts))
-    start = dataclasses.replace(scene, supports=wrong)
+    start = lifted(scene, (0.0008, -0.0005, 0.0004, 0.0))
     if pose is None:
         return scene, start, Target(truth.x[inside])
     R, t = pose

@@ -12,22 +12,17 @@ the map jumps there, and no design can verify below the jump.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from flexmold_jax.machine import MembraneConfig, Support, deflate, default_scene, square_supports
+from flexmold_jax.machine import deflate
 from flexmold_jax.output import write_json
+from design_ablation import lifted, reachable_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 LIFTS = (1e-4, 3e-4, 1e-3)
-
-
-def lifted(scene, d):
-    return dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
-                                                     for s in scene.supports))
 
 
 def main():
@@ -36,8 +31,7 @@ def main():
     args = ap.parse_args()
     rows = {}
     for band in (None, 0.004):
-        scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=band),
-                              supports=square_supports(corner_gap=0.015))
+        scene = reachable_scene(edge=0.02, band_edge=band)
         t0 = time.perf_counter()
         base = deflate(scene)
         seconds = time.perf_counter() - t0
@@ -45,7 +39,7 @@ def main():
         stuck = base.pinned & (base.contact_curve >= 0)
         lifts = []
         for d in LIFTS:
-            r = deflate(lifted(scene, d))
+            r = deflate(lifted(scene, (d,) * len(scene.supports)))
             dx = r.x - base.x
             both = stuck & r.pinned
             lifts.append(dict(lift_mm=d * 1e3, response=float(np.abs(dx[inside, 1]).mean() / d),

@@ -48,8 +48,8 @@ VARIANTS = {
     "1 mm, 8 rounds": dict(rounds=8, trust_radius=1e-3),
     "2 mm, 4 rounds": dict(rounds=4, trust_radius=2e-3),
     "0.5 mm, 8 rounds": dict(rounds=8, trust_radius=5e-4),
-    "1 mm, 6 rounds": dict(rounds=6, trust_radius=1e-3),
 }
+EXTRA = {"1 mm, 6 rounds": dict(rounds=6, trust_radius=1e-3)}  # run by name only (the banded study)
 
 
 def main():
@@ -59,7 +59,8 @@ def main():
     ap.add_argument("--band-edge", type=float, default=None, help="mesh edge across the boards, m (default: none)")
     ap.add_argument("--reuse-factor", action="store_true",
                     help="the design's deflations carry their Cholesky factor (contact.reuse_factor; the target is made without)")
-    ap.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=None, help="default: all but the last")
+    ap.add_argument("--variants", nargs="+", choices=sorted({**VARIANTS, **EXTRA}), default=list(VARIANTS),
+                    help="default: all but the extra ones")
     args = ap.parse_args()
     suffix = ("" if args.band_edge is None else "_banded") + ("_reuse" if args.reuse_factor else "")
     out = args.out or ROOT / "benchmarks" / "results" / f"trust_region{suffix}.json"
@@ -68,8 +69,8 @@ def main():
     if args.reuse_factor:
         start = dataclasses.replace(start, contact=dataclasses.replace(start.contact, reuse_factor=True))
     rows = {}
-    for name in args.variants or list(VARIANTS)[:-1]:
-        kw = VARIANTS[name]
+    for name in args.variants:
+        kw = {**VARIANTS, **EXTRA}[name]
         t0 = time.perf_counter()
         d = optimize_supports(start, target, DesignOptions(verify=True, max_restarts=None, **GN, **kw))
         drift = [float(np.linalg.norm(c - arc_parameter(s.array, c)[1], axis=1).max() * 1e3)

@@ -39,9 +39,13 @@ def made():
     # boards 15 mm short of the corners: each moves on its own (with the closed frame the boards
     # drift along the near-null direction below until neighbours cross, and the re-simulation
     # rejects the scene)
-    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=None),
-                          supports=square_supports(corner_gap=0.015))
+    scene = _scene(band_edge=None)
     return scene, deflate(scene)
+
+
+def _scene(band_edge):
+    return default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=band_edge),
+                         supports=square_supports(corner_gap=0.015))
 
 
 @pytest.fixture(scope="module")
@@ -131,8 +135,7 @@ def test_reachable_target_on_a_banded_mesh_verifies_below_0_01_mm():
     which sets the noise floor of the verification above (about 0.05 mm); with bands the map is smooth.
     Measured 0.0052 mm verified (round 3 of 5), 7e-6 mm optimised, boards within 0.32 mm (started
     0.8 mm off), 452 s alone (session 10)."""
-    scene = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=0.004),
-                          supports=square_supports(corner_gap=0.015))
+    scene = _scene(band_edge=0.004)
     _, start, target = _reachable(scene, deflate(scene))
     design = optimize_supports(start, target, dataclasses.replace(TRUSTED, rounds=6))
     ver, opt = (design.metrics[k]["mae_mm"] for k in ("verification", "optimized"))
