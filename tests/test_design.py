@@ -118,7 +118,8 @@ def test_trust_radius_bounds_the_boards(reachable, trusted):
 
 @pytest.mark.xfail(strict=True, reason="issue 7 acceptance not met: the re-simulated membrane matches, but the boards "
                                        "drift 3-4 mm along the near-null direction (session 6, trust radius 1 mm; "
-                                       "0.2-0.35 mm with 4 mm bands, session 10)")
+                                       "0.2-0.35 mm with 4 mm bands, session 10): boards 0.1 mm off along the weakest "
+                                       "motion move the panel by only 6 um (benchmarks/board_identifiability.py)")
 def test_reachable_boards_are_recovered_within_0_1_mm(reachable, trusted):
     from flexmold_jax.design.curves import arc_parameter
 

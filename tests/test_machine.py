@@ -85,6 +85,19 @@ def test_flat_ring_gives_the_plain_pinned_static_solve():
     assert not blind.contact.any() and np.all(blind.x[sc.panel_mask(), 1] < 0.03 - 0.0065)  # through the boards
 
 
+def test_outside_bands_names_the_boards_that_left_their_bands():
+    """Bands reach 15 mm either side of the boards they were placed around: a board moved 10 mm
+    across, plus a 6.5 mm contact reach, leaves its band; one moved 5 mm stays inside."""
+    ring = square_supports()
+    m = MembraneConfig().with_bands(ring)
+    shifts = ([-0.01, 0, 0], [0, 0, -0.005], [0.01, 0, 0], [0, 0, 0])
+    moved = tuple(Support(tuple(map(tuple, (s.array + d).tolist())), s.radius) for s, d in zip(ring, shifts))
+    assert m.outside_bands(ring, 0.0065) == ()
+    assert m.outside_bands(moved, 0.0065) == (0, 2)
+    assert m.outside_bands(moved, 0.0) == ()
+    assert MembraneConfig(band_edge=None).outside_bands(moved, 0.0065) == ()
+
+
 def test_interior_subproblem_reproduces_the_full_solve(scene, result):
     mat = scene.material_model
     prob = interior_problem(scene.mesh, result.pinned)

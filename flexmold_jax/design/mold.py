@@ -280,7 +280,8 @@ class MoldDesign:
         h0: centroid height of the initial curves, m (with ``h0 = "search"`` the one chosen);
             h0_eq7: what Eq. 7 gave, m (NaN without a Weingarten initialisation).
         rounds: per design round, its "optimized" and "verification" metrics; with a
-            trust radius also "trust_radius_m" and "moved_m" (the largest node move), m.
+            trust radius also "trust_radius_m" and "moved_m" (the largest node move), m;
+            "boards_outside_bands": the boards that left the mesh's fine bands (a warning too).
         verification_pose: (R, t) re-fitted by ICP to the re-simulated membrane, or None.
         chosen_round: the round returned (0-based; with ``keep_best`` the one that
             verified best, else the last).
@@ -890,6 +891,11 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
             state["rounds"].append(dict(optimized=state["metrics"]["optimized"], verification=None, error=str(err)))
             break
         timings["extract"] += time.perf_counter() - t3
+        outside = scene0.membrane.outside_bands(final_scene.supports, scene0.contact_radius(0))
+        if outside:
+            warnings.warn(f"design round {state['round']}: board(s) {list(outside)} left the mesh's fine bands "
+                          "(placed around the initial boards), so the membrane meets them on the coarser grid; "
+                          "widen membrane.band_half_width", RuntimeWarning, stacklevel=2)
         if not opts.verify:
             break
         t4 = time.perf_counter()
@@ -902,7 +908,8 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         moved = None if loop.radius is None else float(np.max(np.linalg.norm(loop.nodes - loop.nodes0, axis=1)))
         state.setdefault("rounds", []).append(dict(optimized=state["metrics"]["optimized"],
                                                    verification=state["metrics"]["verification"],
-                                                   trust_radius_m=loop.radius, moved_m=moved))
+                                                   trust_radius_m=loop.radius, moved_m=moved,
+                                                   boards_outside_bands=list(outside)))
         timings["verify"] += time.perf_counter() - t4
         mae = state["metrics"]["verification"]["mae_mm"]
         last = dict(mae=mae, **outcome())

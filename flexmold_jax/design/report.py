@@ -25,7 +25,8 @@ Files
                    "seconds", "pose"}],   # mae_mm of step 0 = initial["mae_mm"]
       "weingarten": {"lam", "mu", "p", "rms_distance_m"},
       "rounds": [{"optimized": {...}, "verification": {...},   # every design round
-                  "trust_radius_m", "moved_m"}],                  # (None without a trust radius)
+                  "trust_radius_m", "moved_m",                    # (None without a trust radius)
+                  "boards_outside_bands"}],                       # boards off the mesh's fine bands
       "chosen_round": int                 # the round reported above (0-based)
     }
 

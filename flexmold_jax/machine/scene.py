@@ -126,6 +126,21 @@ class MembraneConfig:
                 bz.append((float(P[:, 2].min() - w), float(P[:, 2].max() + w)))
         return replace(self, band_x=tuple(bx), band_z=tuple(bz))
 
+    def outside_bands(self, supports, reach: float) -> tuple[int, ...]:
+        """Indices of the ``supports`` whose centerline, widened by ``reach`` (m) across the board, does
+        not lie inside one of this mesh's bands (boards classified as in :meth:`with_bands`). There the
+        membrane meets the board on the coarser grid. Empty without bands."""
+        if self.band_edge is None:
+            return ()
+        out = []
+        for i, sup in enumerate(supports):
+            P = sup.array
+            axis, bands = (0, self.band_x) if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]) else (2, self.band_z)
+            lo, hi = P[:, axis].min() - reach, P[:, axis].max() + reach
+            if not any(a <= lo and hi <= b for a, b in bands):
+                out.append(i)
+        return tuple(out)
+
 
 @dataclass(frozen=True)
 class MaterialConfig:
