@@ -78,13 +78,6 @@ def pose_modes(points, normals):
                      np.einsum("ij,ij->i", np.cross(ez, points), normals)], 1)
 
 
-def weakest(J):
-    """RMS gains (weakest, strongest) of the responses J (k, 2) and the weakest unit motion (outward,
-    up), signed to go up."""
-    w, V = np.linalg.eigh(J.T @ J / len(J))  # ascending
-    return np.sqrt(w), V[:, 0] * np.sign(V[1, 0] or 1.0)
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--move", type=float, default=3e-4, help="board move per direction, m")
@@ -102,10 +95,14 @@ def main():
     J = np.stack([response(d, 0.0), response(0.0, d)], 1)  # (k, 2): outward, up
     Q, _ = np.linalg.qr(pose_modes(pts, closest_with_normals(pts, base.x, F)[1]))
     J_pose = J - Q @ (Q.T @ J)  # what an ICP re-fit of the panel's pose leaves of each response
-    gains, weak = weakest(J)
+    w, V = np.linalg.eigh(J.T @ J / len(pts))  # ascending
+    weak = V[:, 0] * np.sign(V[1, 0] or 1.0)  # (outward, up) of unit length
     predicted = np.abs(J @ weak).mean()
-    check = np.abs(response(d * weak[0], d * weak[1])).mean()
-    gains_p, weak_p = weakest(J_pose)
+    check_dx = response(d * weak[0], d * weak[1])
+    check = np.abs(check_dx).mean()
+    gains = np.sqrt(w)
+    w_p, V_p = np.linalg.eigh(J_pose.T @ J_pose / len(pts))
+    weak_p = V_p[:, 0] * np.sign(V_p[1, 0] or 1.0)
     out = dict(problem="tests/test_design.py reachable scene", band_edge_m=args.band_edge,
                vertices=int(scene.mesh.n_vertices), panel_points=int(len(pts)), move_m=d, deflation_s=seconds,
                mean_abs_gain=dict(outward=float(np.abs(J[:, 0]).mean()), up=float(np.abs(J[:, 1]).mean())),
@@ -116,7 +113,7 @@ def main():
                panel_accuracy_for_0_1_mm_boards_mm=float(check * 0.1),
                pose_refitted=dict(mean_abs_gain=dict(outward=float(np.abs(J_pose[:, 0]).mean()),
                                                      up=float(np.abs(J_pose[:, 1]).mean())),
-                                  rms_gain=dict(strongest=float(gains_p[1]), weakest=float(gains_p[0])),
+                                  rms_gain=dict(strongest=float(np.sqrt(w_p[1])), weakest=float(np.sqrt(w_p[0]))),
                                   weakest_motion=dict(outward=float(weak_p[0]), up=float(weak_p[1])),
                                   weakest_mean_abs_gain=float(np.abs(J_pose @ weak_p).mean())))
     print(f"mean |panel change| per unit move: outward {out['mean_abs_gain']['outward']:.3f}, up "

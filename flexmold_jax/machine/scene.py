@@ -117,14 +117,11 @@ class MembraneConfig:
         """
         if self.band_edge is None:
             return self
-        bx, bz = [], []
+        bands = {0: [], 2: []}
         for sup in supports:
-            P, w = sup.array, self.band_half_width
-            if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]):
-                bx.append((float(P[:, 0].min() - w), float(P[:, 0].max() + w)))
-            else:
-                bz.append((float(P[:, 2].min() - w), float(P[:, 2].max() + w)))
-        return replace(self, band_x=tuple(bx), band_z=tuple(bz))
+            a, w = _across(sup.array), self.band_half_width
+            bands[a].append((float(sup.array[:, a].min() - w), float(sup.array[:, a].max() + w)))
+        return replace(self, band_x=tuple(bands[0]), band_z=tuple(bands[2]))
 
     def outside_bands(self, supports, reach: float) -> tuple[int, ...]:
         """Indices of the ``supports`` whose centerline, widened by ``reach`` (m) across the board, does
@@ -134,12 +131,17 @@ class MembraneConfig:
             return ()
         out = []
         for i, sup in enumerate(supports):
-            P = sup.array
-            axis, bands = (0, self.band_x) if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]) else (2, self.band_z)
-            lo, hi = P[:, axis].min() - reach, P[:, axis].max() + reach
-            if not any(a <= lo and hi <= b for a, b in bands):
+            a = _across(sup.array)
+            lo, hi = sup.array[:, a].min() - reach, sup.array[:, a].max() + reach
+            if not any(b0 <= lo and hi <= b1 for b0, b1 in (self.band_x if a == 0 else self.band_z)):
                 out.append(i)
         return tuple(out)
+
+
+def _across(P) -> int:
+    """The axis (0: x, 2: z) across a board with centerline points P (m, 3): x for a board that
+    runs along z (spans less in x than in z), z otherwise."""
+    return 0 if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]) else 2
 
 
 @dataclass(frozen=True)
