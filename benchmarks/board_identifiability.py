@@ -26,16 +26,15 @@ right to gain * 0.1 mm. Writes benchmarks/results/board_identifiability.json.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
 from flexmold_jax.design.objective import closest_points
-from flexmold_jax.machine import Support, deflate
+from flexmold_jax.machine import deflate
 from flexmold_jax.output import write_json
-from design_ablation import reachable_scene
+from design_ablation import reachable_scene, shifted
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,16 +42,14 @@ ROOT = Path(__file__).resolve().parents[1]
 def moved(scene, outward, up):
     """``scene`` with every board moved ``outward`` (horizontally, away from the origin, across its
     centerline) and ``up``, m."""
-    boards = []
+    shifts = []
     for s in scene.supports:
-        P = s.array
-        centre = P.mean(0)
-        axis = np.abs(centre[[0, 2]]).argmax()  # the board stands on the plane x or z = const
-        shift = np.zeros(3)
-        shift[[0, 2][axis]] = outward * np.sign(centre[[0, 2][axis]])
-        shift[1] = up
-        boards.append(Support(tuple(map(tuple, (P + shift).tolist())), s.radius))
-    return dataclasses.replace(scene, supports=tuple(boards))
+        centre = s.array.mean(0)
+        axis = [0, 2][np.abs(centre[[0, 2]]).argmax()]  # the board stands on the plane x or z = const
+        shift = np.array([0.0, up, 0.0])
+        shift[axis] = outward * np.sign(centre[axis])
+        shifts.append(shift)
+    return shifted(scene, shifts)
 
 
 def closest_with_normals(points, x, F):

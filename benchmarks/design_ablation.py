@@ -46,10 +46,15 @@ def reachable_scene(edge=0.015, band_edge=None):
                          supports=square_supports(corner_gap=0.015))
 
 
+def shifted(scene, shifts):
+    """``scene`` with board i moved by the vector shifts[i] (3,), m."""
+    return dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + np.asarray(d)).tolist())), s.radius)
+                                                     for s, d in zip(scene.supports, shifts)))
+
+
 def lifted(scene, lifts):
     """``scene`` with board i raised by lifts[i], m."""
-    return dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + [0.0, d, 0.0]).tolist())), s.radius)
-                                                     for s, d in zip(scene.supports, lifts)))
+    return shifted(scene, [(0.0, d, 0.0) for d in lifts])
 
 
 def reachable_problem(edge=0.015, pose=None, band_edge=None):
