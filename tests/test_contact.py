@@ -24,6 +24,19 @@ def test_first_touch_is_where_a_straight_path_meets_the_pipe():
     assert abs(np.hypot(got[0], got[1]) - R) < 1e-12
 
 
+def test_a_point_midway_between_two_boards_is_at_its_true_distance():
+    """Two parallel boards 0.26 m apart: the midpoint is equidistant from both, and the mean of
+    the two feet (the kink rule for one polyline) would lie on the point itself (distance ~0,
+    a spurious contact in the middle of the panel). Brute-force distance: 0.13 m."""
+    boards = np.array([[[0.13, 0.05, -0.1], [0.13, 0.05, 0.1]], [[-0.13, 0.05, -0.1], [-0.13, 0.05, 0.1]]])
+    X = np.array([[0.0, 0.05, 0.0], [0.0, 0.0, 0.0]])
+    d, c, _ = segment_distances(X, boards)
+    assert np.allclose(d, [0.13, np.hypot(0.13, 0.05)], atol=1e-12)
+    assert np.allclose(np.abs(c[:, 0]), 0.13)
+    hit, _, _, _ = project_to_pipes(X, np.ones(2, bool), boards, np.array([R, R]))
+    assert not hit.any()
+
+
 def test_projection_uses_the_path_only_for_vertices_that_crossed_during_the_step():
     X = np.array([[0.0, 0.005, 0.0], [0.003, 0.004, 0.02], [0.0, 0.02, 0.0]])  # two inside, one outside
     X_prev = np.array([[0.01, 0.01, 0.0], [0.003, 0.0045, 0.02], [0.0, 0.03, 0.0]])  # the second was inside already

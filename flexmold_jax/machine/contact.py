@@ -32,8 +32,11 @@ def _closest_on_segments(X, A, B):
     d2a = jnp.take_along_axis(d2, s[:, None], axis=1)[:, 0]
     d2b = jnp.take_along_axis(d2, s2[:, None], axis=1)[:, 0]
     # a point above a kink is equidistant from both segments: take the mean
-    # foot point, so mirror-symmetric inputs give mirror-symmetric projections
-    tie = (d2b - d2a <= 1e-9 * d2a) & (jnp.sum((c - c2) ** 2, axis=1) > 0)
+    # foot point, so mirror-symmetric inputs give mirror-symmetric projections.
+    # Only for nearby feet (a kink): the mean of the feet on two boards across the
+    # panel is a point in the middle, near the membrane, which is no foot at all
+    gap2 = jnp.sum((c - c2) ** 2, axis=1)
+    tie = (d2b - d2a <= 1e-9 * d2a) & (gap2 > 0) & (gap2 < d2a)
     c = jnp.where(tie[:, None], 0.5 * (c + c2), c)
     return jnp.sqrt(jnp.sum((X - c) ** 2, axis=1)), c, s
 
