@@ -6,8 +6,8 @@ The design loop optimises with the contact set of one deflation frozen: when a
 board moves, the membrane stuck on it is moved by a model and the rest
 re-solved. The machine instead deflates afresh and the membrane sticks wherever
 it touches the moved board. This benchmark moves board 0 of the default scene
-(default resolution; the base deflation is shared with
-``benchmarks/resolution.py``'s cache) by ``--delta`` m outward (x) and upward
+(default resolution; the base deflation is recorded, for the contact-history tangent)
+by ``--delta`` m outward (x) and upward
 (y), re-deflates from scratch (the truth; cached in
 ``benchmarks/results/contact_motion_runs/``), and compares the panel region with
 the frozen-contact prediction of each model of how the stuck vertices follow
@@ -19,6 +19,10 @@ the frozen-contact prediction of each model of how the stuck vertices follow
 * ``hybrid``: the vertical part of delta is carried rigidly, the horizontal part as ``normal``;
 * ``hybrid_m`` (benchmark only): as ``hybrid`` with the mean pipe normal of the board's contact
   band in place of the vertical;
+* ``history``: the stuck vertices move as the derivative of the whole deflation says
+  (:func:`flexmold_jax.machine.history.support_tangent`: through the contact history,
+  with its event sequence fixed), the rest re-solved (``DesignOptions.contact_motion = "history"``);
+  ``history_linear``: the membrane's own tangent, no re-solve;
 * ``rigid_slide``, ``normal_slide`` (benchmark only): as ``rigid`` / ``normal``, and the stuck
   material itself shifts with the board: the rest positions of the stuck vertices move by
   ``kappa`` times the horizontal part of delta (kappa = 1 and 0.5), as if fresh material stuck
@@ -39,10 +43,10 @@ import numpy as np
 
 import flexmold_jax as fm
 from flexmold_jax.design.mold import contact_follow
-from flexmold_jax.machine import Support, deflate, segment_distances
+from flexmold_jax.machine import Support, default_scene, deflate, segment_distances
 from flexmold_jax.machine.deflate import panel_load
+from flexmold_jax.machine.history import support_nodes, support_tangent
 from flexmold_jax.output import write_json
-from resolution import default_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,7 +69,16 @@ def main():
     ap.add_argument("--delta", type=float, default=1e-3, help="board displacement, m")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "contact_motion.json")
     args = ap.parse_args()
-    scene, base, _, pinned = default_run(args.out.parent / "resolution_runs")
+    scene = default_scene()
+    t = time.perf_counter()
+    base = deflate(scene, record=True)
+    t_base = time.perf_counter() - t
+    t = time.perf_counter()
+    T, dX = support_tangent(scene, base, final_state=True)
+    t_tangent = time.perf_counter() - t
+    pinned = base.pinned
+    nodes = support_nodes(scene)[0]
+    on_board0 = np.arange(nodes.shape[0]) < len(scene.supports[0].array)
     mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
     x0, panel = base.x, scene.panel_mask()
     _, foot, seg = segment_distances(x0, scene.segments[0])
@@ -75,7 +88,8 @@ def main():
     mbar = n.mean(0) / np.linalg.norm(n.mean(0))
     cache = args.out.parent / "contact_motion_runs"
     cache.mkdir(parents=True, exist_ok=True)
-    out = dict(delta_m=args.delta, board_contacts=int(board.sum()), mean_normal=mbar.tolist(), cases={})
+    out = dict(delta_m=args.delta, board_contacts=int(board.sum()), mean_normal=mbar.tolist(), base_deflation_s=t_base,
+               tangent_s=t_tangent, tangent_columns=int(T.shape[2]), projections=len(base.history), cases={})
     for axis, name in ((0, "outward"), (1, "upward")):
         delta = np.zeros(3)
         delta[axis] = args.delta
@@ -91,9 +105,15 @@ def main():
         row = dict(deflation_s=float(truth["time"]), true_mean_mm=float(np.linalg.norm(true[panel], axis=1).mean() * 1e3),
                    true_dy_mm=float(true[panel][:, 1].mean() * 1e3),
                    contact_changes=int((np.asarray(truth["contact"]) != np.asarray(base.contact)).sum()), models={})
-        for model, (u, shift) in follow(n, delta, mbar).items():
+        theta = np.where(on_board0[:, None], delta, 0.0).ravel()
+        models = follow(n, delta, mbar)
+        models["history"] = ((T @ theta)[base.contact], np.zeros(3))
+        for model, (u, shift) in models.items():
             xs, rest = x0.copy(), mesh.V_rest.copy()
-            xs[board] += u
+            if model == "history":
+                xs[base.contact] += u
+            else:
+                xs[board] += u
             rest[board] += shift
             sol = fm.solve_equilibrium(mesh.with_rest(rest), mat, xs, pinned, scene.pressure, scene.gravity,
                                        load=load, throw=True)
@@ -101,6 +121,10 @@ def main():
             e = np.linalg.norm(pred[panel] - true[panel], axis=1) * 1e3
             row["models"][model] = dict(pred_dy_mm=float(pred[panel][:, 1].mean() * 1e3), err_mean_mm=float(e.mean()),
                                         err_max_mm=float(e.max()))
+        pred = dX @ theta
+        e = np.linalg.norm(pred[panel] - true[panel], axis=1) * 1e3
+        row["models"]["history_linear"] = dict(pred_dy_mm=float(pred[panel][:, 1].mean() * 1e3),
+                                               err_mean_mm=float(e.mean()), err_max_mm=float(e.max()))
         out["cases"][name] = row
         print(f"{name:8s}: machine {row['true_dy_mm']:+.3f} mm (mean dy); " + ", ".join(
             f"{k} {v['pred_dy_mm']:+.3f} (error {v['err_mean_mm']:.3f} / {v['err_max_mm']:.3f})"

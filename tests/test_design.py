@@ -192,7 +192,7 @@ def test_max_restarts_ends_the_run(reachable, monkeypatch):
 
     _, start, target = reachable
     same = deflate(start)
-    monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False: same)
+    monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False, record=False: same)
     opts = DesignOptions(rounds=6, trust_radius=1e-2, verify=True, **dict(GN, max_steps=1))
     design = optimize_supports(start, target, opts)
     verified = [r["verification"]["mae_mm"] for r in design.rounds]

@@ -58,6 +58,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..machine.deflate import DeflationResult, deflate, panel_load
+from ..machine.history import support_tangent
 from ..machine.interior import interior_problem, solve_interior
 from ..machine.pressure import Target, objective_at, secant_minimize
 from ..machine.scene import MachineScene, Support
@@ -75,7 +76,7 @@ from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
 __all__ = ["DesignOptions", "MoldDesign", "design_mold", "initial_design", "optimize_supports"]
 
 
-CONTACT_MOTIONS = ("rigid", "normal", "hybrid")  # DesignOptions.contact_motion: the contact_follow models
+CONTACT_MOTIONS = ("rigid", "normal", "hybrid", "history")  # DesignOptions.contact_motion
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,12 @@ class DesignOptions:
             along its own pipe normal, by the normal component of its board's
             displacement, so it stays on the moved pipe without sliding over it;
             "hybrid": the vertical part of the board's displacement is carried
-            rigidly, the horizontal part as "normal". None predicts the machine well
+            rigidly, the horizontal part as "normal"; "history" (curve
+            parametrization only): as the derivative of the deflation through its
+            contact history says (:func:`~flexmold_jax.machine.history.support_tangent`,
+            exact for board moves that stick the same vertices in the same load
+            steps), which costs a recorded deflation at p* before the first round
+            and one tangent pass per round. The first three are guesses; none predicts the machine well
             (``benchmarks/contact_motion.py``, docs/design.md): on the default scene a
             board moved 1 mm outward lowers the panel by 0.27 mm in a full
             re-deflation, where "rigid" predicts +0.44 mm and "normal" and "hybrid"
@@ -221,6 +227,8 @@ class DesignOptions:
         need(self.learning_rate > 0, f"learning_rate must be positive, found {self.learning_rate}")
         need(self.contact_motion in CONTACT_MOTIONS,
              f"contact_motion must be one of {CONTACT_MOTIONS}, found {self.contact_motion!r}")
+        need(self.contact_motion != "history" or self.parametrization == "curve",
+             'contact_motion = "history" needs parametrization = "curve" (it differentiates in the centerline nodes)')
         need(self.curve_directions in ("normal", "plane"),
              f"curve_directions must be 'normal' or 'plane', found {self.curve_directions!r}")
         need(self.parametrization in ("curve", "vertex"),
@@ -349,8 +357,8 @@ def contact_follow(normals, model: str) -> np.ndarray:
             "hybrid" (e_y e_y^T + n n^T (I - e_y e_y^T): the vertical part is carried, the
             horizontal part moves the vertex along its normal only).
     """
-    if model not in CONTACT_MOTIONS:
-        raise ValueError(f"contact_motion must be one of {CONTACT_MOTIONS}, found {model!r}")
+    if model not in CONTACT_MOTIONS[:3]:
+        raise ValueError(f"contact_motion models of contact_follow are {CONTACT_MOTIONS[:3]}, found {model!r}")
     n = np.asarray(normals, dtype=float)
     if model == "rigid":
         return np.broadcast_to(np.eye(3), (n.shape[0], 3, 3)).copy()
@@ -386,10 +394,12 @@ class _Loop:
     ``x, pinned, curve, p``: the deflated state the round starts from (contact
     set, pipe normals and foot points are taken from it). ``radius``: the trust
     radius of the centerline nodes around the scene's own, m (None: no limit).
+    ``tangent``: for ``contact_motion = "history"``, that deflation's
+    :func:`~flexmold_jax.machine.history.support_tangent` (n, 3, 3 N_nodes).
     """
 
     def __init__(self, scene: MachineScene, x, pinned, curve, p, target: Target, opts: DesignOptions,
-                 radius=None):
+                 radius=None, tangent=None):
         self.scene, self.opts, self.radius = scene, opts, radius
         self.mesh, self.F = scene.mesh, scene.mesh.F
         self.mat = scene.material_model
@@ -453,8 +463,18 @@ class _Loop:
         self.lam_s = lam
         # design DOFs -> design vertex displacements: the interpolation A per axis, then the
         # 3 x 3 map of contact_motion per vertex
-        follow = sp.block_diag(list(contact_follow(self.normals[self.dof_index], opts.contact_motion)), format="csr")
-        self.B = (follow @ sp.kron(self.A, sp.identity(3), format="csr")).tocsr()
+        if opts.contact_motion == "history" and tangent is None:
+            self.B = None  # a loop for ICP and p* only (its start is no recorded deflation): no steps
+        elif opts.contact_motion == "history":
+            # the tangent's columns are the supports' own nodes; corner ends merged here are summed
+            cols = np.concatenate(self.node_ids)
+            P = sp.kron(sp.csr_matrix((np.ones(cols.size), (np.arange(cols.size), cols)),
+                                      shape=(cols.size, self.nodes.shape[0])), sp.identity(3))
+            self.B = np.asarray(P.T @ tangent[self.dof_index].reshape(-1, 3 * cols.size).T).T
+        else:
+            follow = sp.block_diag(list(contact_follow(self.normals[self.dof_index], opts.contact_motion)),
+                                   format="csr")
+            self.B = (follow @ sp.kron(self.A, sp.identity(3), format="csr")).tocsr()
         self.M = (sp.identity(L.shape[0]) + lam * L).tocsc()  # the Sobolev metric of Eq. 16
         self.smooth = smoothing_operator(L, lam) if lam > 0 else (lambda G: G)
         self.mu = None  # Levenberg-Marquardt damping (Gauss-Newton steps)
@@ -563,11 +583,18 @@ class _Loop:
 
     def _move(self, delta):
         """Design vertex displacements (n_design, 3) for design DOF displacements ``delta`` (N, 3)."""
-        return (self.B @ np.reshape(delta, -1)).reshape(-1, 3)
+        return (self._design_map() @ np.reshape(delta, -1)).reshape(-1, 3)
 
     def _pullback(self, G):
         """Gradient (N, 3) with respect to the design DOFs from one (n_design, 3) at the design vertices."""
-        return (self.B.T @ np.reshape(G, -1)).reshape(-1, 3)
+        return (self._design_map().T @ np.reshape(G, -1)).reshape(-1, 3)
+
+    def _design_map(self):
+        """B (3 n_design, 3 N): design vertex displacements per design DOF displacement."""
+        if self.B is None:
+            raise ValueError('contact_motion = "history": this loop was built without the tangent of a recorded '
+                             'deflation, so it cannot step')
+        return self.B
 
     def _project(self, V):
         """Remove the components along the curve tangents (curve mode), (N, 3)."""
@@ -618,7 +645,7 @@ class _Loop:
         dd = (3 * sub_design[:, None] + np.arange(3)).ravel()
         Jd = Jx[:, free] @ S + Jx[:, dd].toarray()  # dr / d x_design (sub-problem design vertices)
         rows = np.searchsorted(self.dof_index, sub_design)
-        A3 = self.B[(3 * rows[:, None] + np.arange(3)).ravel()]  # design vertex dofs <- design DOFs
+        A3 = self._design_map()[(3 * rows[:, None] + np.arange(3)).ravel()]  # design vertex dofs <- design DOFs
         J = np.asarray(A3.T @ Jd.T).T  # (k, 3N)
         if self.basis is not None:  # (k, 2N): the two normal directions per node
             J = np.einsum("knj,nji->kni", J.reshape(k, -1, 3), self.basis).reshape(k, -1)  # (k, cN)
@@ -746,6 +773,16 @@ def _start(scene: MachineScene, target: Target, opts: DesignOptions):
     return first, loop
 
 
+def _tangent(scene: MachineScene, deflation, opts: DesignOptions):
+    """The contact-history tangent of ``deflation`` for ``contact_motion = "history"`` (else None);
+    a deflation kept without its history (a checkpoint's best round) is recorded again."""
+    if opts.contact_motion != "history":
+        return None
+    if deflation.history is None:
+        deflation = deflate(scene, p=deflation.pressure, progress=opts.progress, record=True)
+    return support_tangent(scene, deflation)
+
+
 def _support_height(scene: MachineScene) -> float:
     """Mean height y of the support centerlines' points, m."""
     return float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
@@ -822,6 +859,12 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
             first, loop, scene0, searched = _height_search(scene0, target, opts)
         else:
             (first, loop), searched = _start(scene0, target, opts), ()
+        if opts.contact_motion == "history":  # the first round's model: a recorded deflation at p*
+            first = deflate(scene0, p=loop.p, progress=opts.progress, record=True)
+            loop = _Loop(scene0, first.x, first.pinned, first.contact_curve, first.pressure, loop.target, opts,
+                         opts.trust_radius, tangent=_tangent(scene0, first, opts))
+            if opts.icp:
+                loop.icp()
         state = dict(round=0, step=0, eta=None, history=[], metrics={"initial": metric(loop.x, loop.target)},
                      radius=opts.trust_radius, restarts=0, stepped=False, h0_search=list(searched),
                      start=(first.x, first.pinned, first.contact_curve, first.pressure))  # what the loop is built on
@@ -899,7 +942,8 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         if not opts.verify:
             break
         t4 = time.perf_counter()
-        verification = deflate(final_scene, p=loop.p, progress=opts.progress)
+        verification = deflate(final_scene, p=loop.p, progress=opts.progress,
+                               record=opts.contact_motion == "history")
         state["metrics"]["verification_fixed_pose"] = metric(verification.x, loop.target)
         res = icp_pose(verification.x, scene0.mesh.F, target.points, loop.target.R, loop.target.t, target.weights,
                        dofs=opts.icp_dofs)
@@ -936,7 +980,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         state.update(round=state["round"] + 1, step=0, eta=None, radius=radius, stepped=False,
                      start=(ver.x, ver.pinned, ver.contact_curve, src["p"]))
         loop = _Loop(src["scene"], ver.x, ver.pinned, ver.contact_curve, src["p"], src["target"].with_pose(*src["vpose"]),
-                     opts, radius)
+                     opts, radius, tangent=_tangent(src["scene"], ver, opts))
         if opts.optimize_pressure and opts.pressure_each_round:
             loop.optimal_pressure()
         scene0 = src["scene"]
@@ -972,6 +1016,7 @@ def _save_checkpoint(path, state, loop: _Loop, snapshots, best=None):
     meta = dict(round=state["round"], step=state["step"], eta=state["eta"], history=state["history"],
                 metrics=state["metrics"], rounds=state.get("rounds", []), p=loop.p, radius=state.get("radius"),
                 restarts=state["restarts"], stepped=state["stepped"], mu=loop.mu, h0_search=state.get("h0_search", []),
+                start_p=float(p),
                 R=np.asarray(loop.target.R).tolist(), t=np.asarray(loop.target.t).tolist(),
                 n_curves=len(loop.scene.supports))
     arrays = {f"support_{i}": s.array for i, s in enumerate(loop.scene.supports)}
@@ -1011,8 +1056,16 @@ def _restore(saved, scene0, target, opts):
     pipe_r = scene0.supports[0].radius
     scene = dataclasses.replace(scene0, supports=_supports([saved[f"support_{i}"] for i in range(meta["n_curves"])],
                                                            pipe_r))
+    tangent = None
+    if opts.contact_motion == "history":  # the event log is not saved: record the start's deflation again
+        start = deflate(scene, p=meta.get("start_p", meta["p"]), record=True)
+        if not np.array_equal(start.pinned, saved["start_pinned"]):
+            warnings.warn("resume: the re-recorded deflation has another contact set than the checkpoint's start",
+                          RuntimeWarning, stacklevel=3)
+        tangent = _tangent(scene, start, opts)
     loop = _Loop(scene, saved["start_x"], saved["start_pinned"], saved["start_curve"], meta["p"],
-                 target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts, meta.get("radius"))
+                 target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"])), opts, meta.get("radius"),
+                 tangent=tangent)
     loop.x, loop.mu = saved["x"].copy(), meta.get("mu")
     if "nodes" in saved:
         loop.nodes = saved["nodes"].copy()

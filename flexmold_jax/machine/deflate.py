@@ -59,6 +59,12 @@ class DeflationResult:
         steps: per load step: pressure, Newton iterations, new contacts, deepest penetration.
         timings: seconds (inflate, deflate, total).
         sensor_height: membrane height at the sensor, m (sensor mode), else None.
+        history: with ``deflate(..., record=True)``, the contact history that
+            :func:`~flexmold_jax.machine.history.support_tangent` differentiates
+            through: one dict per projection (``x`` (n, 3) the solved state, ``p``,
+            ``pinned`` (n,) before it, ``hit`` and ``seg`` of the stuck vertices,
+            ``stuck`` (k, 3) where they stick, ``start``: the load step's start state
+            (x, p, pinned)); else None.
     """
 
     solution: Solution
@@ -70,6 +76,7 @@ class DeflationResult:
     steps: tuple = ()
     timings: dict = field(default_factory=dict)
     sensor_height: float | None = None
+    history: tuple | None = None
 
     @property
     def x(self) -> np.ndarray:
@@ -117,7 +124,7 @@ def panel_load(scene: MachineScene):
 class MachineRun:
     """Host-side state of one machine run: mesh, parameters, pinned set, contact bookkeeping."""
 
-    def __init__(self, scene: MachineScene, progress: bool = False):
+    def __init__(self, scene: MachineScene, progress: bool = False, record: bool = False):
         self.scene = scene
         self.mesh = scene.mesh
         self.segments, self.seg_curve, self.seg_radius = scene.segments
@@ -134,6 +141,8 @@ class MachineRun:
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []
+        self.history = [] if record else None  # DeflationResult.history
+        self.start = None  # (x, p, pinned) at the start of the current load step
         self.bar = None
         if progress:
             from tqdm.auto import tqdm
@@ -200,6 +209,10 @@ class MachineRun:
                 if not sol.converged:
                     raise DeflationError(f"final solve at {p:g} Pa failed: {sol.status.name}")
                 continue
+            if self.history is not None:
+                k = np.nonzero(hit)[0]
+                self.history.append(dict(x=X.copy(), p=float(p), pinned=self.pinned.copy(), hit=k, seg=seg[k],
+                                         stuck=proj[k], start=self.start))
             X[hit] = proj[hit]
             self.pinned = self.pinned | hit
             self.curve[hit] = self.seg_curve[seg[hit]]
@@ -227,8 +240,9 @@ class MachineRun:
                 continue
             if trial is None:
                 raise DeflationError(f"Newton failed at {p_next:g} Pa even with the minimum step {sched.min_step:g} Pa")
-            n_before = len(self.events)
+            n_before, n_history = len(self.events), len(self.history or ())
             saved = self.pinned.copy(), self.curve.copy()
+            self.start = (np.asarray(sol.x), p, saved[0])
             try:
                 new = self.project_and_pin(trial, p_next, len(self.steps), polish=p_next <= p_to + 1e-9,
                                            x_prev=np.asarray(sol.x))
@@ -239,6 +253,8 @@ class MachineRun:
                 # undo this step's contacts and retry with half the load step
                 self.pinned, self.curve = saved
                 del self.events[n_before:]
+                if self.history is not None:
+                    del self.history[n_history:]
                 step = max(step / 2, sched.min_step)
                 continue
             sol = new
@@ -258,11 +274,12 @@ class MachineRun:
         if self.bar is not None:
             self.bar.close()
         return DeflationResult(sol, self.pinned.copy(), self.curve.copy(), float(p), float(p_inflate),
-                               tuple(self.events), tuple(self.steps), timings, sensor_height)
+                               tuple(self.events), tuple(self.steps), timings, sensor_height,
+                               None if self.history is None else tuple(self.history))
 
 
 def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, target=None, *,
-            progress: bool = False) -> DeflationResult:
+            progress: bool = False, record: bool = False) -> DeflationResult:
     """Run the machine: inflate, then deflate onto the supports.
 
     Args:
@@ -273,6 +290,8 @@ def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, target=No
         target: a :class:`~flexmold_jax.machine.Target`: deflate to the optimal
             pressure p* for it (Eq. 11; see :func:`~flexmold_jax.machine.optimal_pressure`).
         progress: tqdm bar over load steps.
+        record: keep the contact history (``DeflationResult.history``) for
+            :func:`~flexmold_jax.machine.history.support_tangent` (modes a and b).
 
     Returns:
         :class:`DeflationResult`. Raises :class:`DeflationError` when the
@@ -280,11 +299,13 @@ def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, target=No
     """
     if sum(v is not None for v in (p, sensor, target)) > 1:
         raise ValueError("give at most one of p, sensor, target")
+    if record and sensor is not None:
+        raise ValueError("record=True is not supported in sensor mode (its bisection rewinds the contact history)")
     if target is not None:
         from .pressure import optimal_pressure
-        return optimal_pressure(scene, target, progress=progress).deflation
+        return optimal_pressure(scene, target, progress=progress, record=record).deflation
     t0 = time.perf_counter()
-    run = MachineRun(scene, progress)
+    run = MachineRun(scene, progress, record)
     sol, p_inf = run.inflate()
     t1 = time.perf_counter()
     if sensor is None:

@@ -110,7 +110,7 @@ def secant_minimize(value_grad, p: float, bounds, tol: float, max_iter: int):
 
 def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: float | None = None,
                      bounds=(-5000.0, -50.0), tol: float = 0.05, max_iter: int = 25,
-                     progress: bool = False) -> OptimalPressure:
+                     progress: bool = False, record: bool = False) -> OptimalPressure:
     """Find p* = argmin_p D(p) for ``target`` (Eq. 11).
 
     Args:
@@ -119,6 +119,7 @@ def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: floa
         p0: starting pressure, Pa (default ``scene.pressure``).
         bounds: admissible pressures, Pa.
         tol: stop when the pressure update is below this, Pa.
+        record: keep the final ramp's contact history (:func:`deflate`).
     """
     if pose is not None:
         target = target.with_pose(*pose)
@@ -146,6 +147,6 @@ def optimal_pressure(scene: MachineScene, target: Target, pose=None, *, p0: floa
         return float(val), float(grad)
 
     p, history = secant_minimize(value_grad, p, bounds, tol, max_iter)
-    final = deflate(scene, p=p, progress=progress)
+    final = deflate(scene, p=p, progress=progress, record=record)
     changed = not np.array_equal(final.pinned, start.pinned)
     return OptimalPressure(p, objective_at(mesh, final.x, target), tuple(history), final, changed)
