@@ -33,6 +33,7 @@ import numpy as np
 
 from flexmold_jax.design.objective import closest_points
 from flexmold_jax.machine import deflate
+from flexmold_jax.machine.scene import _across
 from flexmold_jax.output import write_json
 from design_ablation import reachable_scene, shifted
 
@@ -45,7 +46,7 @@ def moved(scene, outward, up):
     shifts = []
     for s in scene.supports:
         centre = s.array.mean(0)
-        axis = [0, 2][np.abs(centre[[0, 2]]).argmax()]  # the board stands on the plane x or z = const
+        axis = _across(s.array)  # the board stands on the plane x or z = const
         shift = np.array([0.0, up, 0.0])
         shift[axis] = outward * np.sign(centre[axis])
         shifts.append(shift)
