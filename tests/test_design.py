@@ -304,6 +304,29 @@ def test_contact_follow_maps():
         contact_follow(n, "sliding")
 
 
+def test_in_plane_directions_keep_flat_boards_flat():
+    """curve_directions = "in_plane": every node moves within its board's plane, normal to the
+    centerline; a corner node two boards share moves along both planes (their common line).
+    So any combination of the directions leaves each (tilted) board in its plane."""
+    from flexmold_jax.design.mold import _curve_nodes, _in_plane_bases, _normal_bases
+
+    tilt = rotation_exp((0.03, 0.0, 0.0))  # boards 1.7 degrees off vertical, as Weingarten planes are
+    curves = [s.array @ tilt.T for s in square_supports()]
+    nodes, ids, chain = _curve_nodes(curves)
+    assert nodes.shape[0] == sum(len(c) for c in curves) - 4  # the four corners are shared
+    Q = _in_plane_bases(curves, nodes, ids, _normal_bases(nodes, chain))[:, :, 0]
+    assert np.allclose(np.linalg.norm(Q, axis=1), 1.0) and np.all(Q[:, 1] > 0.99)
+    moved = nodes + np.random.default_rng(1).normal(size=(nodes.shape[0], 1)) * 1e-3 * Q
+    for c, i in zip(curves, ids):
+        n = np.linalg.svd(c - c.mean(0))[2][-1]
+        assert np.abs((moved[i] - c.mean(0)) @ n).max() < 1e-12  # still in the plane
+        d = np.diff(c, axis=0)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        t = d[:-1] + d[1:]  # the tangent at the inner nodes: the mean chord direction
+        # (the ends are corners, which move along the planes' common line)
+        assert np.abs(np.einsum("ij,ij->i", Q[i][1:-1], t)).max() < 1e-12
+
+
 def test_trust_radius_bounds_every_node_and_keeps_small_steps():
     """Whatever steps are proposed, no centerline node leaves the ball of the trust radius around
     the round's start; a step that stays inside it is taken unchanged."""

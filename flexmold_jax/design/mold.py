@@ -127,7 +127,13 @@ class DesignOptions:
         curve_directions: in curve mode, "plane" (default): both directions normal
             to the centerline; "normal": only the mean pipe normal of each node's
             contact band (toward the membrane), one DOF per node. On the reachable
-            test target, "normal" verified worse (0.54 vs 0.31 mm at fixed pose).
+            test target, "normal" verified worse (0.54 vs 0.31 mm at fixed pose);
+            "in_plane": only the direction normal to the centerline within its board's
+            (best-fit) plane, one DOF per node, and the two planes' common line at a
+            corner node two boards share. The machine's boards are flat CNC-cut MDF
+            (paper Sec. 6.1), so a centerline must stay in its board's plane: "plane"
+            bends boards out of their planes, "in_plane" keeps planar boards planar and
+            where they stand, and changes only the shape of their top edges.
         trust_radius: how far, m, any centerline node may move from where its round
             started (None: no limit; curve mode). The frozen-contact model is trusted
             only this far. A round whose re-simulation verifies no better than the best
@@ -229,8 +235,8 @@ class DesignOptions:
              f"contact_motion must be one of {CONTACT_MOTIONS}, found {self.contact_motion!r}")
         need(self.contact_motion != "history" or self.parametrization == "curve",
              'contact_motion = "history" needs parametrization = "curve" (it differentiates in the centerline nodes)')
-        need(self.curve_directions in ("normal", "plane"),
-             f"curve_directions must be 'normal' or 'plane', found {self.curve_directions!r}")
+        need(self.curve_directions in ("normal", "plane", "in_plane"),
+             f"curve_directions must be 'normal', 'plane' or 'in_plane', found {self.curve_directions!r}")
         need(self.parametrization in ("curve", "vertex"),
              f"parametrization must be 'curve' or 'vertex', found {self.parametrization!r}")
         need(self.rel_tol >= 0 and self.step_length > 0, "rel_tol >= 0 and step_length > 0 required")
@@ -455,6 +461,8 @@ class _Loop:
                 ok = np.linalg.norm(n, axis=1) > 1e-12
                 n[~ok] = fallback[~ok]
                 self.basis = (n / np.linalg.norm(n, axis=1, keepdims=True))[:, :, None]
+            elif opts.curve_directions == "in_plane":
+                self.basis = _in_plane_bases(curves, self.nodes, self.node_ids, self.basis)
         else:  # the paper's: every design vertex is a DOF
             edges, _ = design_graph(self.mesh.edges, self.design)
             self.A = sp.identity(self.dof_index.size, format="csr")
@@ -707,6 +715,30 @@ def _normal_bases(nodes, chain) -> np.ndarray:
     b1 = up - np.sum(up * T, axis=1, keepdims=True) * T
     b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
     return np.stack([b1, np.cross(T, b1)], axis=2)
+
+
+def _in_plane_bases(curves, nodes, node_ids, normal_bases) -> np.ndarray:
+    """(N, 3, 1): per node, the direction normal to its centerline within its board's best-fit plane
+    (from the first of ``normal_bases`` (N, 3, 2)); at a node two boards share, their planes'
+    common line. Oriented upward."""
+    planes = []
+    for c in curves:
+        P = np.asarray(c, dtype=float)
+        planes.append(np.linalg.svd(P - P.mean(0))[2][-1])  # unit normal of the best-fit plane
+    owners = [[] for _ in range(nodes.shape[0])]
+    for k, ids in enumerate(node_ids):
+        for i in ids:
+            owners[i].append(k)
+    out = np.zeros((nodes.shape[0], 3))
+    for i, own in enumerate(owners):
+        if len(own) >= 2:
+            d = np.cross(planes[own[0]], planes[own[1]])
+        else:
+            n = planes[own[0]]
+            d = normal_bases[i, :, 0] - (normal_bases[i, :, 0] @ n) * n
+        d /= np.linalg.norm(d)
+        out[i] = d if d[1] >= 0 else -d
+    return out[:, :, None]
 
 
 def _in_mesh(mesh) -> np.ndarray:
