@@ -1,0 +1,86 @@
+"""Can a design's boards be cut from flat MDF? Re-simulate it with each board flattened (issue: inverse design)
+
+    python benchmarks/flat_boards.py [--config experiments/configs/tp2.toml]
+        [--design benchmarks/results/table1_default/tp2_trust_2mm_h0_0_reuse_factor_bands_25mm]
+
+The machine's boards are flat CNC-cut MDF (paper Sec. 6.1), so each centerline must lie in a
+plane; the design loop's default directions (``curve_directions = "plane"``) do not keep it
+there. This benchmark takes a design's extracted curves (``<panel>_curves.csv`` and
+``<panel>_metrics.json`` in ``--design``), projects each board onto its best-fit plane (a
+corner node two boards share onto both planes), re-simulates both the design as extracted
+and the flattened one from scratch at the design's p* on the config's mesh, re-fits the pose
+by ICP as the verification does, and writes Table-1 MAE / MAX for both to
+``flat_boards.json`` in ``--design``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexmold_jax.design.icp import icp_pose
+from flexmold_jax.design.metrics import table1_metrics
+from flexmold_jax.design.mold import _supports, initial_design
+from flexmold_jax.experiment import load_design_config
+from flexmold_jax.machine import Target, deflate
+from flexmold_jax.output import write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def flattened(curves):
+    """Each (m, 3) curve projected onto its best-fit plane; shared corner ends onto both planes.
+    Returns (curves, per board: max distance from its plane before, m)."""
+    planes = [(c.mean(0), np.linalg.svd(c - c.mean(0))[2][-1]) for c in curves]
+    flat = [c - np.outer((c - o) @ n, n) for c, (o, n) in zip(curves, planes)]
+    for i, j in ((i, j) for i in range(len(curves)) for j in range(i + 1, len(curves))):
+        for ei in (0, -1):
+            for ej in (0, -1):
+                if np.linalg.norm(curves[i][ei] - curves[j][ej]) < 1e-9:
+                    A = np.stack([planes[i][1], planes[j][1]])
+                    b = np.array([planes[i][1] @ planes[i][0], planes[j][1] @ planes[j][0]])
+                    P = curves[i][ei]
+                    flat[i][ei] = flat[j][ej] = P - A.T @ np.linalg.solve(A @ A.T, A @ P - b)
+    return flat, [float(np.abs((c - o) @ n).max()) for c, (o, n) in zip(curves, planes)]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", type=Path, default=ROOT / "experiments" / "configs" / "tp2.toml")
+    ap.add_argument("--design", type=Path,
+                    default=ROOT / "benchmarks" / "results" / "table1_default" / "tp2_trust_2mm_h0_0_reuse_factor_bands_25mm")
+    args = ap.parse_args()
+    cfg = load_design_config(args.config)
+    name = cfg.panel.name
+    panel = cfg.panel.load()
+    scene0 = initial_design(panel, cfg.scene(), cfg.design)[0]  # the mesh the design ran on
+    metrics = json.loads((args.design / f"{name}_metrics.json").read_text())
+    table = np.genfromtxt(args.design / f"{name}_curves.csv", delimiter=",", names=True)
+    curves = [np.stack([table["x_m"], table["y_m"], table["z_m"]], 1)[table["curve"] == i]
+              for i in range(len(scene0.supports))]
+    flat, off = flattened(curves)
+    R, t = np.asarray(metrics["pose"]["R"]), np.asarray(metrics["pose"]["t_m"])
+    target = Target.from_panel(panel, R, t, samples=cfg.design.target_samples)
+    bbox = np.ptp(target.points, axis=0)
+    out = dict(config=str(args.config.relative_to(ROOT)), design=str(args.design.relative_to(ROOT)),
+               p_star_pa=metrics["p_star_pa"], reported_verification_mae_mm=metrics["verification"]["mae_mm"],
+               off_plane_mm=[1e3 * d for d in off],
+               flattening_moves_mm=[1e3 * float(np.linalg.norm(f - c, axis=1).max()) for f, c in zip(flat, curves)])
+    for label, cs in (("as_designed", curves), ("flattened", flat)):
+        t0 = time.perf_counter()
+        ver = deflate(dataclasses.replace(scene0, supports=_supports(cs, scene0.supports[0].radius)),
+                      p=metrics["p_star_pa"])
+        fit = icp_pose(ver.x, scene0.mesh.F, target.points, R, t, target.weights, dofs=cfg.design.icp_dofs)
+        m = table1_metrics(ver.x, scene0.mesh.F, target.with_pose(fit.R, fit.t).posed, bbox=bbox)
+        out[label] = dict(mae_mm=m["mae_mm"], max_mm=m["max_mm"], seconds=time.perf_counter() - t0)
+        print(f"{label}: MAE {m['mae_mm']:.3f} mm, MAX {m['max_mm']:.2f} mm", flush=True)
+    write_json(args.design / "flat_boards.json", out)
+    print(f"wrote {args.design / 'flat_boards.json'}")
+
+
+if __name__ == "__main__":
+    main()
