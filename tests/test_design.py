@@ -212,7 +212,7 @@ def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, monkeypa
     _, start, target = reachable
     off = deflate(start)
     shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
-    monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False: dataclasses.replace(
+    monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False, record=False: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
     opts = DesignOptions(rounds=6, trust_radius=1e-3, verify=True, round_tol=0.05, **dict(GN, max_steps=1))
     verified = [r["verification"]["mae_mm"] for r in optimize_supports(start, target, opts).rounds]

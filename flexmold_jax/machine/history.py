@@ -34,6 +34,7 @@ from ..energy.hessian import hessian_pattern
 from ..energy.shell import terms_for
 from ..solve.equilibrium import EquilibriumContext
 from ..solve.sensitivity import _full_hessian_values
+from .contact import segment_distances
 from .deflate import DeflationResult, panel_load
 from .scene import MachineScene
 
@@ -101,7 +102,6 @@ class _Tangents:
         self.terms = terms_for(scene.material_model, 1.0, scene.gravity, scene.bending)
         self.load = panel_load(scene)
         self.pattern = hessian_pattern(self.mesh, scene.bending)
-        self.solves = 0
 
     def __call__(self, x, p, pinned) -> np.ndarray:
         n, K = self.mesh.n_vertices, self.T.shape[2]
@@ -115,7 +115,6 @@ class _Tangents:
         H = self.pattern.to_scipy(_full_hessian_values(ctx, self.pattern))
         rhs = -(H[ctx.free_dofs][:, ctx.pin_dofs] @ Tp)
         out.reshape(3 * n, K)[ctx.free_dofs] = np.asarray(ctx.solve(jnp.asarray(rhs)))
-        self.solves += 1
         return out
 
 
@@ -174,7 +173,6 @@ def support_tangent(scene: MachineScene, deflation: DeflationResult, *, final_st
 def _crossed(X_start, X, hit, segments, seg_radius):
     """(k,) bool per stuck vertex: inside a pipe now and outside at the step's start, so
     :func:`~flexmold_jax.machine.contact.project_to_pipes` stuck it at its path's first touch."""
-    from .contact import segment_distances
     reach = float(seg_radius.max())
     d, _, s = segment_distances(X[hit], segments, within=reach)
     d0, _, s0 = segment_distances(np.asarray(X_start)[hit], segments, within=reach)
