@@ -24,7 +24,7 @@ import numpy as np
 
 from flexmold_jax.design.icp import icp_pose
 from flexmold_jax.design.metrics import table1_metrics
-from flexmold_jax.design.mold import _supports, initial_design
+from flexmold_jax.design.mold import _supports, initial_design, plane_fit
 from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Target, deflate
 from flexmold_jax.output import write_json
@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def flattened(curves):
     """Each (m, 3) curve projected onto its best-fit plane; shared corner ends onto both planes.
     Returns (curves, per board: max distance from its plane before, m)."""
-    planes = [(c.mean(0), np.linalg.svd(c - c.mean(0))[2][-1]) for c in curves]
+    planes = [plane_fit(c) for c in curves]
     flat = [c - np.outer((c - o) @ n, n) for c, (o, n) in zip(curves, planes)]
     for i, j in ((i, j) for i in range(len(curves)) for j in range(i + 1, len(curves))):
         for ei in (0, -1):

@@ -76,7 +76,8 @@ from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
 __all__ = ["DesignOptions", "MoldDesign", "design_mold", "initial_design", "optimize_supports"]
 
 
-CONTACT_MOTIONS = ("rigid", "normal", "hybrid", "history")  # DesignOptions.contact_motion
+FOLLOW_MODELS = ("rigid", "normal", "hybrid")  # the contact_motion guesses of contact_follow
+CONTACT_MOTIONS = FOLLOW_MODELS + ("history",)  # DesignOptions.contact_motion
 
 
 @dataclass(frozen=True)
@@ -363,8 +364,8 @@ def contact_follow(normals, model: str) -> np.ndarray:
             "hybrid" (e_y e_y^T + n n^T (I - e_y e_y^T): the vertical part is carried, the
             horizontal part moves the vertex along its normal only).
     """
-    if model not in CONTACT_MOTIONS[:3]:
-        raise ValueError(f"contact_motion models of contact_follow are {CONTACT_MOTIONS[:3]}, found {model!r}")
+    if model not in FOLLOW_MODELS:
+        raise ValueError(f"contact_motion models of contact_follow are {FOLLOW_MODELS}, found {model!r}")
     n = np.asarray(normals, dtype=float)
     if model == "rigid":
         return np.broadcast_to(np.eye(3), (n.shape[0], 3, 3)).copy()
@@ -717,14 +718,18 @@ def _normal_bases(nodes, chain) -> np.ndarray:
     return np.stack([b1, np.cross(T, b1)], axis=2)
 
 
+def plane_fit(P):
+    """Best-fit (least-squares) plane of points P (m, 3): (centroid (3,), unit normal (3,))."""
+    P = np.asarray(P, dtype=float)
+    o = P.mean(0)
+    return o, np.linalg.svd(P - o)[2][-1]
+
+
 def _in_plane_bases(curves, nodes, node_ids, normal_bases) -> np.ndarray:
     """(N, 3, 1): per node, the direction normal to its centerline within its board's best-fit plane
     (from the first of ``normal_bases`` (N, 3, 2)); at a node two boards share, their planes'
     common line. Oriented upward."""
-    planes = []
-    for c in curves:
-        P = np.asarray(c, dtype=float)
-        planes.append(np.linalg.svd(P - P.mean(0))[2][-1])  # unit normal of the best-fit plane
+    planes = [plane_fit(c)[1] for c in curves]
     owners = [[] for _ in range(nodes.shape[0])]
     for k, ids in enumerate(node_ids):
         for i in ids:

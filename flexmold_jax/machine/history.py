@@ -29,13 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..energy.api import shell_params
 from ..energy.hessian import hessian_pattern
-from ..energy.shell import terms_for
 from ..solve.equilibrium import EquilibriumContext
 from ..solve.sensitivity import _full_hessian_values
 from .contact import segment_distances
-from .deflate import DeflationResult, panel_load
+from .deflate import DeflationResult, MachineRun
 from .scene import MachineScene
 
 __all__ = ["support_nodes", "support_tangent"]
@@ -97,10 +95,8 @@ class _Tangents:
     """State tangents dx/dtheta (n, 3, K) of recorded states, from the stuck vertices' tangents T."""
 
     def __init__(self, scene: MachineScene, T):
-        self.scene, self.T = scene, T
+        self.run, self.T = MachineRun(scene), T  # the parameters and terms the deflation solved with
         self.mesh = scene.mesh
-        self.terms = terms_for(scene.material_model, 1.0, scene.gravity, scene.bending)
-        self.load = panel_load(scene)
         self.pattern = hessian_pattern(self.mesh, scene.bending)
 
     def __call__(self, x, p, pinned) -> np.ndarray:
@@ -110,8 +106,7 @@ class _Tangents:
         Tp = self.T[pinned].reshape(-1, K)
         if not np.any(Tp):
             return out  # nothing stuck yet: the state does not depend on the boards
-        params = shell_params(self.mesh, self.scene.material_model, p, self.scene.gravity, load=self.load)
-        ctx = EquilibriumContext(self.mesh, self.terms, np.asarray(pinned), params, np.reshape(x, -1))
+        ctx = EquilibriumContext(self.mesh, self.run.terms, np.asarray(pinned), self.run.params(p), np.reshape(x, -1))
         H = self.pattern.to_scipy(_full_hessian_values(ctx, self.pattern))
         rhs = -(H[ctx.free_dofs][:, ctx.pin_dofs] @ Tp)
         out.reshape(3 * n, K)[ctx.free_dofs] = np.asarray(ctx.solve(jnp.asarray(rhs)))
