@@ -220,6 +220,25 @@ def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, monkeypa
     assert len(verified) == 3 and gains[0] > 0.05 and 0 < gains[1] < 0.05, verified
 
 
+def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, monkeypatch):
+    """A stub machine whose membranes approach the target round by round: the rounds before the
+    last keep the 10 mm radius, the last one is held to final_trust_radius (0.2 mm) and moves no
+    node farther than that, while the unbounded rounds move them by millimetres."""
+    import flexmold_jax.design.mold as mold
+
+    _, truth = made
+    _, start, target = reachable
+    off = deflate(start)
+    shares = iter([1.0, 0.5, 0.3, 0.2])  # the start's deflation, then one per round
+    monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False, record=False: dataclasses.replace(
+        off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
+    opts = DesignOptions(rounds=3, trust_radius=1e-2, final_trust_radius=2e-4, verify=True, **dict(GN, max_steps=1))
+    rounds = optimize_supports(start, target, opts).rounds
+    radius, moved = ([r[k] for r in rounds] for k in ("trust_radius_m", "moved_m"))
+    assert radius == [1e-2, 1e-2, 2e-4], radius
+    assert min(moved[:2]) > 1e-3 and 0 < moved[2] <= 2e-4 * (1 + 1e-12), moved
+
+
 def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made, reachable):
     """p* (Eq. 11) on the machine's own membrane, started 400 Pa and 2 mm (in y) away from the truth.
 
@@ -362,7 +381,10 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
                                         (dict(h0_step=0.0), "h0_step"),
                                         (dict(h0_range=(0.1, 0.05)), "h0_range"),
                                         (dict(h0="search", optimize_pressure=False), "optimize_pressure"),
-                                        (dict(round_tol=1.0), "round_tol"), (dict(round_tol=-0.1), "round_tol")])
+                                        (dict(round_tol=1.0), "round_tol"), (dict(round_tol=-0.1), "round_tol"),
+                                        (dict(final_trust_radius=1e-3), "final_trust_radius"),
+                                        (dict(trust_radius=2e-3, rounds=1, final_trust_radius=1e-3), "rounds >= 2"),
+                                        (dict(trust_radius=2e-3, final_trust_radius=0.0), "final_trust_radius")])
 def test_design_options_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         DesignOptions(**bad)

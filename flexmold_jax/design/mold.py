@@ -143,6 +143,11 @@ class DesignOptions:
             node move of the discarded round (a trust-region method, the machine as the
             truth; halving the radius alone would repeat the discarded round exactly when
             the radius did not bind it).
+        final_trust_radius: the radius of the last round (``rounds - 1``), m, when smaller
+            than the one it would have (None: no change). The frozen-contact model's lag
+            (verified minus optimised MAE) grows with the step: on TP2 2 mm rounds lag by
+            0.10-0.15 mm, a 1 mm round by 0.09 mm (docs/design.md). A short last round
+            returns a design whose optimised figure the re-simulation confirms.
         max_restarts: with a ``trust_radius``, stop after this many restarts in a row
             (rounds that verified no better than the best); None: run all ``rounds``. Below
             the machine's own noise floor smaller radii only spend deflations (the
@@ -197,6 +202,7 @@ class DesignOptions:
     contact_motion: str = "rigid"
     curve_directions: str = "plane"
     trust_radius: float | None = None
+    final_trust_radius: float | None = None
     max_restarts: int | None = 2
     round_tol: float | None = None
     rel_tol: float = 1e-3
@@ -245,6 +251,11 @@ class DesignOptions:
              f"trust_radius must be None or a positive length in m, found {self.trust_radius!r}")
         need(self.trust_radius is None or self.parametrization == "curve",
              "trust_radius needs parametrization = 'curve' (it bounds the centerline nodes)")
+        need(self.final_trust_radius is None or (self.trust_radius is not None
+                                                 and isinstance(self.final_trust_radius, (int, float))
+                                                 and self.final_trust_radius > 0 and int(self.rounds) >= 2),
+             f"final_trust_radius must be None or a positive length in m (with a trust_radius and rounds >= 2), "
+             f"found {self.final_trust_radius!r}")
         need(self.max_restarts is None or (type(self.max_restarts) is int and self.max_restarts >= 1),
              f"max_restarts must be None or an integer >= 1, found {self.max_restarts!r}")
         need(self.round_tol is None or (isinstance(self.round_tol, (int, float)) and not isinstance(self.round_tol, bool)
@@ -1013,6 +1024,8 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
             if moved == 0.0:
                 break  # the round moved nothing: no smaller radius changes it
             radius, src = 0.5 * moved, best
+        if state["round"] + 2 == opts.rounds and opts.final_trust_radius is not None:
+            radius = min(radius, opts.final_trust_radius)
         ver = src["verification"]
         state.update(round=state["round"] + 1, step=0, eta=None, radius=radius, stepped=False,
                      start=(ver.x, ver.pinned, ver.contact_curve, src["p"]))
