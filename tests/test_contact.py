@@ -33,7 +33,7 @@ def test_a_point_midway_between_two_boards_is_at_its_true_distance():
     d, c, _ = segment_distances(X, boards)
     assert np.allclose(d, [0.13, np.hypot(0.13, 0.05)], atol=1e-12)
     assert np.allclose(np.abs(c[:, 0]), 0.13)
-    hit, _, _, _ = project_to_pipes(X, np.ones(2, bool), boards, np.array([R, R]))
+    hit = project_to_pipes(X, np.ones(2, bool), boards, np.array([R, R])).hit
     assert not hit.any()
 
 
@@ -41,9 +41,10 @@ def test_projection_uses_the_path_only_for_vertices_that_crossed_during_the_step
     X = np.array([[0.0, 0.005, 0.0], [0.003, 0.004, 0.02], [0.0, 0.02, 0.0]])  # two inside, one outside
     X_prev = np.array([[0.01, 0.01, 0.0], [0.003, 0.0045, 0.02], [0.0, 0.03, 0.0]])  # the second was inside already
     free = np.ones(3, bool)
-    hit, radial, _, depth = project_to_pipes(X, free, PIPE, np.array([R]))
-    hit2, path, _, depth2 = project_to_pipes(X, free, PIPE, np.array([R]), X_prev=X_prev)
+    hit, radial, _, depth, touched = project_to_pipes(X, free, PIPE, np.array([R]))
+    hit2, path, _, depth2, touched2 = project_to_pipes(X, free, PIPE, np.array([R]), X_prev=X_prev)
     assert hit.tolist() == hit2.tolist() == [True, True, False] and np.array_equal(depth, depth2)
+    assert not touched.any() and touched2.tolist() == [True, False, False]
     assert np.allclose(path[1], radial[1]) and np.array_equal(path[2], X[2])
     assert np.linalg.norm(path[0] - first_touch(X_prev[:1], X[:1], PIPE, np.array([R]))[0][0]) < 1e-12
     assert np.linalg.norm(path[0] - radial[0]) > 1e-3  # an oblique approach sticks well before the radial point

@@ -10,11 +10,13 @@ point-segment distances to the centerline polylines, vectorised in JAX.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["segment_distances", "project_to_pipes", "first_touch"]
+__all__ = ["segment_distances", "Projection", "project_to_pipes", "first_touch"]
 
 
 @jax.jit
@@ -112,7 +114,25 @@ def path_depth(X_from, X_to, free, segments, seg_radius, spacing: float):
     return out
 
 
-def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None):
+class Projection(NamedTuple):
+    """What :func:`project_to_pipes` finds (all (n,) per vertex).
+
+    Attributes:
+        hit: bool, free vertices in contact.
+        projected: (n, 3) where the hits stick (the other rows: the input positions), m.
+        segment: int, the segment each hit sticks to (nearest segment elsewhere).
+        depth: R - d, m (<= 0: no penetration; -inf for vertices that are not free).
+        touched: bool, hits stuck at their path's first touch (with ``X_prev``), not radially.
+    """
+
+    hit: np.ndarray
+    projected: np.ndarray
+    segment: np.ndarray
+    depth: np.ndarray
+    touched: np.ndarray
+
+
+def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None) -> Projection:
     """Find penetrating free vertices and their projections onto the pipe surfaces.
 
     Args:
@@ -131,9 +151,7 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             grows with the penetration depth.
 
     Returns:
-        (hit (n,) bool, projected (n, 3) positions for the hits, segment id (n,),
-        penetration depth R - d (n,), m; <= 0 means no penetration).
-        A hit is projected onto the pipe of its nearest segment; near a kink of
+        a :class:`Projection`. A hit is projected onto the pipe of its nearest segment; near a kink of
         a polyline a neighbouring segment can then be nearer by a few 1e-8 m
         (the polyline's angle squared times R), far below the 1e-6 m tolerance.
     """
@@ -155,6 +173,7 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             np.maximum.at(depth, pick[inside], (seg_radius[se] - de)[inside])
     direction = (X - c) / np.maximum(d, 1e-300)[:, None]
     projected = np.where(hit[:, None], c + R[:, None] * direction, X)
+    touched = np.zeros(hit.shape, bool)
     if X_prev is not None:
         X_prev = np.asarray(X_prev, dtype=np.float64).reshape(-1, 3)
         inside = np.nonzero(hit & (d < R))[0]
@@ -162,4 +181,5 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
         crossed = inside[d0 >= seg_radius[s0]]
         if crossed.size:
             projected[crossed], s[crossed] = first_touch(X_prev[crossed], X[crossed], segments, seg_radius)
-    return hit, projected, s, np.where(free, depth, -np.inf)
+            touched[crossed] = True
+    return Projection(hit, projected, s, np.where(free, depth, -np.inf), touched)

@@ -63,7 +63,8 @@ class DeflationResult:
             :func:`~flexmold_jax.machine.history.support_tangent` differentiates
             through: one dict per projection (``x`` (n, 3) the solved state, ``p``,
             ``pinned`` (n,) before it, ``hit`` and ``seg`` of the stuck vertices,
-            ``stuck`` (k, 3) where they stick, ``start``: the load step's start state
+            ``stuck`` (k, 3) where they stick, ``touched`` (k,) bool: stuck at their
+            path's first touch (else radially), ``start``: the load step's start state
             (x, p, pinned)); else None.
     """
 
@@ -179,7 +180,7 @@ class MachineRun:
         if not sol.converged:
             return None, np.inf
         X = np.asarray(sol.x)
-        depth = self.project(X)[3]
+        depth = self.project(X).depth
         spacing = self.scene.schedule.path_spacing
         if spacing is not None:
             depth = np.maximum(depth, path_depth(x, X, ~self.pinned, self.segments, self.seg_radius, spacing))
@@ -201,7 +202,7 @@ class MachineRun:
         polished = not polish
         for _ in range(self.scene.contact.max_rounds):
             X = np.asarray(sol.x).copy()
-            hit, proj, seg, _ = self.project(X, x_prev)
+            hit, proj, seg, _, touched = self.project(X, x_prev)
             if not hit.any():
                 if polished:
                     return sol
@@ -212,7 +213,7 @@ class MachineRun:
             if self.history is not None:
                 k = np.nonzero(hit)[0]
                 self.history.append(dict(x=X.copy(), p=float(p), pinned=self.pinned.copy(), hit=k, seg=seg[k],
-                                         stuck=proj[k], start=self.start))
+                                         stuck=proj[k], touched=touched[k], start=self.start))
             X[hit] = proj[hit]
             self.pinned = self.pinned | hit
             self.curve[hit] = self.seg_curve[seg[hit]]

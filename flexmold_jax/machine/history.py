@@ -32,7 +32,6 @@ import numpy as np
 from ..energy.hessian import hessian_pattern
 from ..solve.equilibrium import EquilibriumContext
 from ..solve.sensitivity import _full_hessian_values
-from .contact import segment_distances
 from .deflate import DeflationResult, MachineRun
 from .scene import MachineScene
 
@@ -135,7 +134,6 @@ def support_tangent(scene: MachineScene, deflation: DeflationResult, *, final_st
     n, K = scene.mesh.n_vertices, 3 * nodes.shape[0]
     T = np.zeros((n, 3, K))
     tangent = _Tangents(scene, T)
-    path = scene.contact.projection == "path"
     starts = {}  # id(start) -> its tangent
     for rec in deflation.history:
         hit, seg = rec["hit"], rec["seg"]
@@ -145,7 +143,7 @@ def support_tangent(scene: MachineScene, deflation: DeflationResult, *, final_st
         a, b = seg_nodes[seg, 0], seg_nodes[seg, 1]
         jX, jA, jB = _radial_jac(X[hit], A, B, R)
         Th = np.einsum("kij,kjm->kim", jX, dX)
-        c = np.nonzero(_crossed(rec["start"][0], X, hit, segments, seg_radius))[0] if path else []
+        c = np.nonzero(rec["touched"])[0]
         if len(c):  # stuck where the path from the step's start first touched the pipe
             key = id(rec["start"])
             if key not in starts:  # keep one: a load step's projections share its start
@@ -164,11 +162,3 @@ def support_tangent(scene: MachineScene, deflation: DeflationResult, *, final_st
     sol = deflation.solution
     return T, tangent(sol.x, deflation.pressure, deflation.pinned)
 
-
-def _crossed(X_start, X, hit, segments, seg_radius):
-    """(k,) bool per stuck vertex: inside a pipe now and outside at the step's start, so
-    :func:`~flexmold_jax.machine.contact.project_to_pipes` stuck it at its path's first touch."""
-    reach = float(seg_radius.max())
-    d, _, s = segment_distances(X[hit], segments, within=reach)
-    d0, _, s0 = segment_distances(np.asarray(X_start)[hit], segments, within=reach)
-    return (d < seg_radius[s]) & (d0 >= seg_radius[s0])
