@@ -1,7 +1,7 @@
 """Can a design's boards be cut from flat MDF? Re-simulate it with each board flattened (issue: inverse design)
 
     python benchmarks/flat_boards.py [--config experiments/configs/tp2.toml]
-        [--design benchmarks/results/table1_default/tp2_trust_2mm_h0_0_reuse_factor_bands_25mm]
+        [--design benchmarks/results/table1_default/tp2_trust_2mm_then_1mm_bands_25mm]
 
 The machine's boards are flat CNC-cut MDF (paper Sec. 6.1), so each centerline must lie in a
 plane; the design loop's default directions (``curve_directions = "plane"``) do not keep it
@@ -10,7 +10,10 @@ there. This benchmark takes a design's extracted curves (``<panel>_curves.csv`` 
 corner node two boards share onto both planes), re-simulates both the design as extracted
 and the flattened one from scratch at the design's p* on the config's mesh, re-fits the pose
 by ICP as the verification does, and writes Table-1 MAE / MAX for both to
-``flat_boards.json`` in ``--design``.
+``flat_boards.json`` in ``--design``. A third case, ``rebanded``, re-simulates the design as
+extracted on a mesh whose fine bands are placed around the extracted boards (the design's mesh
+has them around the initial boards, which the extracted ones may have left): the check that the
+verification does not depend on where the bands lie.
 """
 from __future__ import annotations
 
@@ -52,7 +55,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", type=Path, default=ROOT / "experiments" / "configs" / "tp2.toml")
     ap.add_argument("--design", type=Path,
-                    default=ROOT / "benchmarks" / "results" / "table1_default" / "tp2_trust_2mm_h0_0_reuse_factor_bands_25mm")
+                    default=ROOT / "benchmarks" / "results" / "table1_default" / "tp2_trust_2mm_then_1mm_bands_25mm")
     args = ap.parse_args()
     cfg = load_design_config(args.config)
     name = cfg.panel.name
@@ -70,13 +73,19 @@ def main():
                p_star_pa=metrics["p_star_pa"], reported_verification_mae_mm=metrics["verification"]["mae_mm"],
                off_plane_mm=[1e3 * d for d in off],
                flattening_moves_mm=[1e3 * float(np.linalg.norm(f - c, axis=1).max()) for f, c in zip(flat, curves)])
-    for label, cs in (("as_designed", curves), ("flattened", flat)):
+    designed = _supports(curves, scene0.supports[0].radius)
+    rebanded = dataclasses.replace(scene0, membrane=scene0.membrane.with_bands(designed))
+    out["outside_bands"] = list(scene0.membrane.outside_bands(designed, scene0.contact_radius(0)))
+    for label, base, cs in (("as_designed", scene0, curves), ("flattened", scene0, flat),
+                            ("rebanded", rebanded, curves)):
         t0 = time.perf_counter()
-        ver = deflate(dataclasses.replace(scene0, supports=_supports(cs, scene0.supports[0].radius)),
-                      p=metrics["p_star_pa"])
-        fit = icp_pose(ver.x, scene0.mesh.F, target.points, R, t, target.weights, dofs=cfg.design.icp_dofs)
-        m = table1_metrics(ver.x, scene0.mesh.F, target.with_pose(fit.R, fit.t).posed, bbox=bbox)
-        out[label] = dict(mae_mm=m["mae_mm"], max_mm=m["max_mm"], seconds=time.perf_counter() - t0)
+        scene = dataclasses.replace(base, supports=_supports(cs, scene0.supports[0].radius))
+        ver = deflate(scene, p=metrics["p_star_pa"])
+        F = scene.mesh.F
+        fit = icp_pose(ver.x, F, target.points, R, t, target.weights, dofs=cfg.design.icp_dofs)
+        m = table1_metrics(ver.x, F, target.with_pose(fit.R, fit.t).posed, bbox=bbox)
+        out[label] = dict(mae_mm=m["mae_mm"], max_mm=m["max_mm"], n_vertices=scene.mesh.n_vertices,
+                          seconds=time.perf_counter() - t0)
         print(f"{label}: MAE {m['mae_mm']:.3f} mm, MAX {m['max_mm']:.2f} mm", flush=True)
     write_json(args.design / "flat_boards.json", out)
     print(f"wrote {args.design / 'flat_boards.json'}")
