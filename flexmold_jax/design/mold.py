@@ -145,8 +145,8 @@ class DesignOptions:
             the radius did not bind it).
         final_trust_radius: the radius of the last round (``rounds - 1``), m, when smaller
             than the one it would have (None: no change). The frozen-contact model's lag
-            (verified minus optimised MAE) grows with the step: on TP2 2 mm rounds lag by
-            0.10-0.15 mm, a 1 mm round by 0.09 mm (docs/design.md). A short last round
+            (verified minus optimised MAE) grows with the step: on TP2 its 2 mm rounds lag
+            by 0.09-0.14 mm, a last round of 1 mm by 0.091 mm (docs/design.md). A short last round
             returns a design whose optimised figure the re-simulation confirms.
         max_restarts: with a ``trust_radius``, stop after this many restarts in a row
             (rounds that verified no better than the best); None: run all ``rounds``. Below

@@ -151,9 +151,10 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             grows with the penetration depth.
 
     Returns:
-        a :class:`Projection`. A hit is projected onto the pipe of its nearest segment; near a kink of
-        a polyline a neighbouring segment can then be nearer by a few 1e-8 m
-        (the polyline's angle squared times R), far below the 1e-6 m tolerance.
+        a :class:`Projection`. A hit is projected onto the pipe of its nearest
+        segment; near a kink of a polyline a neighbouring segment can then be nearer
+        by a few 1e-8 m (the polyline's angle squared times R), far below the 1e-6 m
+        tolerance.
     """
     reach = float(seg_radius.max()) + tolerance
     if edges is not None:  # an edge endpoint can be a full edge length away from the pipe
