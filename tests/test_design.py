@@ -66,6 +66,12 @@ def _reachable(scene, truth):
 
 
 @pytest.fixture(scope="module")
+def start_deflation(reachable):
+    """The start scene's deflation (the stub machines below return variants of it)."""
+    return deflate(reachable[1])
+
+
+@pytest.fixture(scope="module")
 def frozen(reachable):
     _, start, target = reachable
     return optimize_supports(start, target, DesignOptions(rounds=1, verify=False, **GN))
@@ -183,7 +189,7 @@ def test_resume_restores_the_best_round(reachable, trusted, trusted_checkpoint, 
     np.testing.assert_allclose(resumed.verification.x, trusted.verification.x, rtol=0, atol=1e-12)
 
 
-def test_max_restarts_ends_the_run(reachable, monkeypatch):
+def test_max_restarts_ends_the_run(reachable, start_deflation, monkeypatch):
     """With a stub machine that always makes the same membrane, no round verifies better than
     the first, so each later round is a restart; two in a row end the run. A restart's radius is
     half the discarded round's largest node move (a 10 mm radius does not bind the first step,
@@ -191,7 +197,7 @@ def test_max_restarts_ends_the_run(reachable, monkeypatch):
     import flexmold_jax.design.mold as mold
 
     _, start, target = reachable
-    same = deflate(start)
+    same = start_deflation
     monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False, record=False: same)
     opts = DesignOptions(rounds=6, trust_radius=1e-2, verify=True, **dict(GN, max_steps=1))
     design = optimize_supports(start, target, opts)
@@ -203,14 +209,14 @@ def test_max_restarts_ends_the_run(reachable, monkeypatch):
     assert radius[2] == pytest.approx(0.5 * moved[1], rel=1e-12) and 0 < moved[2] <= radius[2] * (1 + 1e-12)
 
 
-def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, monkeypatch):
+def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, start_deflation, monkeypatch):
     """A stub machine whose membranes approach the target by 50, 60 and then 1 percent: with
     round_tol = 0.05 the third round's small gain ends the run (of 6 rounds)."""
     import flexmold_jax.design.mold as mold
 
     _, truth = made
     _, start, target = reachable
-    off = deflate(start)
+    off = start_deflation
     shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
     monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False, record=False: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
@@ -220,7 +226,7 @@ def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, monkeypa
     assert len(verified) == 3 and gains[0] > 0.05 and 0 < gains[1] < 0.05, verified
 
 
-def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, monkeypatch):
+def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, start_deflation, monkeypatch):
     """A stub machine whose membranes approach the target round by round: the rounds before the
     last keep the 10 mm radius, the last one is held to final_trust_radius (0.2 mm) and moves no
     node farther than that, while the unbounded rounds move them by millimetres."""
@@ -228,7 +234,7 @@ def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, monkey
 
     _, truth = made
     _, start, target = reachable
-    off = deflate(start)
+    off = start_deflation
     shares = iter([1.0, 0.5, 0.3, 0.2])  # the start's deflation, then one per round
     monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False, record=False: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))

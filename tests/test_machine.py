@@ -1,6 +1,4 @@
 """The machine scene: contact, symmetry, sub-problems, sensor mode, analytic references, bad scenes."""
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -70,7 +68,8 @@ def test_flat_ring_gives_the_plain_pinned_static_solve():
 
     The membrane rests on top of all four boards (every contact above the centerlines) and the
     result is the plain static solve with that pinned set. Without the test of the vertex paths
-    (``schedule.path_spacing = None``) the load steps carry the membrane through every board.
+    (``schedule.path_spacing = None``) the load steps carry the membrane through every board (a
+    slow test below).
     """
     ring = square_supports(height=0.03, sag_radius=1e9)  # flat boards
     sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=None, band_edge=0.004).with_bands(ring),
@@ -81,7 +80,15 @@ def test_flat_ring_gives_the_plain_pinned_static_solve():
     assert np.abs(sol.x - r.x).max() < 1e-9
     ys = np.array([ev["position"][1] for ev in r.events])
     assert np.all(ys > 0.03)  # the membrane lies on top of the flat boards
-    blind = deflate(dataclasses.replace(sc, schedule=Schedule(path_spacing=None)), p=-600.0)
+
+
+@pytest.mark.slow
+def test_without_the_path_test_the_load_steps_carry_the_membrane_through_flat_boards():
+    """The control of the test above (a whole second deflation, so out of CI)."""
+    ring = square_supports(height=0.03, sag_radius=1e9)
+    sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=None, band_edge=0.004).with_bands(ring),
+                       supports=ring, schedule=Schedule(path_spacing=None))
+    blind = deflate(sc, p=-600.0)
     assert not blind.contact.any() and np.all(blind.x[sc.panel_mask(), 1] < 0.03 - 0.0065)  # through the boards
 
 

@@ -69,23 +69,27 @@ def test_newton_system_is_the_exact_free_hessian(sheet, dome, system):
     assert np.all(A[rows] - np.diag(np.diag(A))[rows] == 0) and np.all(np.diag(A)[rows] > 0)
 
 
-def test_a_new_pinned_set_does_not_recompile_the_element_hessians():
-    """Contact events change the pinned set: with either system only the small scatter program
-    may be compiled again, never the element Hessians."""
-    from flexmold_jax.solve.newton import _packed_hessians
+def test_element_hessians_compile_once_for_every_mesh_and_pinned_set(monkeypatch):
+    """The element Hessian kernel is compiled for a block of faces, not for a mesh: after one
+    solve, a mesh of another size and new pinned sets (contact events, with either system)
+    compile only the small gather and scatter programs, never the element Hessians."""
+    import flexmold_jax.energy.element_hessian as eh
 
-    mesh = rectangle(0.2, 0.16, 12, 7)  # a size no other test uses: the first solve compiles
+    kernel = eh._element_block_jit
+    calls = []
+    monkeypatch.setattr(eh, "_element_block_jit", lambda *a: calls.append(1) or kernel(*a))
+    first = rectangle(0.2, 0.16, 12, 7)
+    solve_equilibrium(first, MAT, first.V_rest, first.boundary_vertex, p=-800.0)
+    before = kernel._cache_size()
+    assert calls and before > 0  # Newton assembles through it
+    mesh = rectangle(0.21, 0.17, 14, 9)  # another number of faces
     pinned = mesh.boundary_vertex
-    start = _packed_hessians._cache_size()
-    solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0)
-    before = _packed_hessians._cache_size()
-    assert before > start  # Newton assembles through it
     for system in ("free", "dirichlet"):
         more = pinned.copy()
         more[np.argmin(np.linalg.norm(mesh.V_rest, axis=1))] = True  # pin the centre too
-        sol = solve_equilibrium(mesh, MAT, mesh.V_rest, more, p=-800.0, system=system)
-        assert sol.converged
-    assert _packed_hessians._cache_size() == before
+        for pins in (pinned, more):
+            assert solve_equilibrium(mesh, MAT, mesh.V_rest, pins, p=-800.0, system=system).converged
+    assert kernel._cache_size() == before
 
 
 def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(sheet):

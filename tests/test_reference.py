@@ -11,7 +11,7 @@ from conftest import load_reference, reference_files
 from flexmold_jax import Material, Mesh, energy_gradient, energy_hessian, energy_parts, solve_equilibrium
 
 pytestmark = pytest.mark.reference
-LARGE = 20000  # static cases with more vertices are marked slow (CI budget); `pytest -m reference` runs all
+LARGE = 5000  # static cases with more vertices are marked slow (CI budget); `pytest -m reference` runs all
 
 
 def _param(f):

@@ -1,15 +1,13 @@
 """Public energy functions on a :class:`~flexmold_jax.mesh.Mesh` (see :mod:`.shell`)."""
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..material import Material
 from ..mesh import Mesh
-from .element_hessian import element_hessians_fast
+from .element_hessian import element_hessians_blocked
 from .hessian import assemble, hessian_pattern
 from .shell import ShellParams, Topology, energy_parts_flat, terms_for, total_energy
 
@@ -74,9 +72,8 @@ def energy_gradient(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending
     return _grad(_flat(mesh, V), params, topology(mesh), terms_for(params.material, p, g, bending))
 
 
-@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
 def _hess_vals(x, params, topo, scatter, terms, project, nnz):
-    return assemble(element_hessians_fast(x, params, topo, terms, project=project), scatter, nnz)
+    return assemble(element_hessians_blocked(x, params, topo, terms, project=project), scatter, nnz)
 
 
 def energy_hessian(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True,

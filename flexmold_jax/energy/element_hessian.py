@@ -57,7 +57,7 @@ import numpy as np
 from .hessian import project_psd
 from .shell import FaceRest, ShellParams, Terms, Topology
 
-__all__ = ["face_hessian", "element_hessians_fast", "rest_geometry_fast"]
+__all__ = ["face_hessian", "element_hessians_fast", "element_hessians_blocked", "rest_geometry_fast"]
 
 
 # ------------------------------------------------------------------ 3-vectors as tuples
@@ -496,17 +496,20 @@ def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Te
     idx = topo.stencil if terms.bending else topo.F
     lay = _ROT if terms.bending else np.arange(3)  # rotated per-edge slots with bending
     xe = x_flat.reshape(-1, 3)[idx[:, lay]]  # (m, [3 edges,] slots, 3)
+    fields = [xe, topo.has_nb] + ([params.V_rest[idx[:, lay]]] if rest is None else list(rest))
+    return _element_block(fields, params.material, params.p, terms, project, tile, chunk, packed)
+
+
+def _element_block(fields, material, p, terms, project, tile, chunk, packed):
+    """Element Hessians from per-element fields: positions in the layout of ``_ROT`` (m, ...),
+    has_nb (m, 3), then rest positions (same layout) or the four FaceRest leaves."""
+    params = ShellParams(material, p, 0.0, jnp.zeros((0, 3)))  # what the kernels read: material, p
+    xe, rest = fields[0], None if len(fields) == 3 else fields[2:]
     m, k = xe.shape[0], terms.stencil_size
     n = 3 * k
     per = tile * chunk
     nc = -(-m // per)
     mp = nc * per
-    nbm = topo.has_nb
-    fields = [xe, nbm]
-    if rest is None:
-        fields.append(params.V_rest[idx[:, lay]])  # rest positions, same layout
-    else:
-        fields += list(rest)
     if mp != m:  # pad with copies of face 0 (finite); dropped at the end
         fields = [jnp.concatenate([a, jnp.broadcast_to(a[:1], (mp - m,) + a.shape[1:])]) for a in fields]
     tiles = lambda a: a.reshape((nc, chunk, tile) + a.shape[1:])  # noqa: E731
@@ -528,3 +531,41 @@ def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Te
     if project:
         He = jax.vmap(project_psd)(He)
     return He[:, *np.triu_indices(n)] if packed else He
+
+
+BLOCK = 1024  # faces per call of element_hessians_blocked's kernel (a multiple of tile * chunk = 256)
+_element_block_jit = jax.jit(_element_block, static_argnames=("terms", "project", "tile", "chunk", "packed"))
+
+
+def element_hessians_blocked(x_flat, params: ShellParams, topo: Topology, terms: Terms, project: bool = False,
+                             rest: FaceRest | None = None, packed: bool = False, block: int = BLOCK):
+    """:func:`element_hessians_fast` (same arguments, same values) in blocks of ``block`` faces.
+
+    The kernel is compiled for the block's shape only, so it is compiled once for every mesh
+    (per ``terms``, ``project``, ``packed``) instead of once per mesh: a new mesh, such as
+    another resolution, an interior sub-problem or a test case, recompiles only the small
+    programs that cut the faces into blocks (the last one padded with copies of face 0) and
+    join the results, not the element Hessians (about 6 s each on this machine). Called
+    eagerly, one kernel call per block; not for use inside ``jax.jit``.
+    """
+    parts = _blocks(x_flat, params.V_rest, topo, rest, terms.bending, block)
+    terms = Terms(terms.bending, terms.pressure, False)  # gravity is linear: no Hessian, no separate compile
+    out = [_element_block_jit(f, params.material, params.p, terms, project, 16, 16, packed) for f in parts]
+    return _join(out, topo.F.shape[0])
+
+
+@partial(jax.jit, static_argnames=("bending", "block"))
+def _blocks(x_flat, V_rest, topo, rest, bending, block):
+    """The per-element fields of :func:`_element_block`, cut into blocks of ``block`` faces."""
+    idx = topo.stencil[:, _ROT] if bending else topo.F
+    fields = [x_flat.reshape(-1, 3)[idx], topo.has_nb] + ([V_rest[idx]] if rest is None else list(rest))
+    m = idx.shape[0]
+    nb = -(-m // block)
+    if nb * block != m:
+        fields = [jnp.concatenate([a, jnp.broadcast_to(a[:1], (nb * block - m,) + a.shape[1:])]) for a in fields]
+    return [[a[i * block:(i + 1) * block] for a in fields] for i in range(nb)]
+
+
+@partial(jax.jit, static_argnames="m")
+def _join(blocks, m):
+    return jnp.concatenate(blocks)[:m]

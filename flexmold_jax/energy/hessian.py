@@ -88,6 +88,7 @@ def element_hessians(x_flat, params: ShellParams, topo: Topology, terms: Terms,
     return jax.lax.map(one, (xe, topo.has_nb, rest), batch_size=min(batch_size, m))
 
 
+@partial(jax.jit, static_argnames="nnz")
 def assemble(H_elem, scatter, nnz: int):
     """Sum (m, d, d) element blocks into the (nnz,) values of a pattern."""
     return jax.ops.segment_sum(H_elem.reshape(-1), scatter, num_segments=nnz)

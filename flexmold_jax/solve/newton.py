@@ -20,7 +20,7 @@ import numpy as np
 import sparsax
 
 from ..energy.api import topology
-from ..energy.element_hessian import element_hessians_fast
+from ..energy.element_hessian import element_hessians_blocked
 from ..energy.hessian import HessianPattern, assemble, hessian_pattern
 from ..energy.shell import ShellParams, Terms, rest_geometry, total_energy
 from ..mesh import Mesh
@@ -140,10 +140,9 @@ _energy = jax.jit(total_energy, static_argnames="terms")
 _rest_geometry = jax.jit(rest_geometry)
 
 
-@partial(jax.jit, static_argnames=("terms", "project", "nnz"))
 def _hessian_values(x, params, topo, scatter, terms, project, nnz):
-    """(nnz,) values of the full Hessian pattern (fixed shapes: compiled once per mesh)."""
-    return assemble(element_hessians_fast(x, params, topo, terms, project=project), scatter, nnz)
+    """(nnz,) values of the full Hessian pattern."""
+    return assemble(element_hessians_blocked(x, params, topo, terms, project=project), scatter, nnz)
 
 
 def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
@@ -167,10 +166,9 @@ def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
     return jnp.asarray((e * iu[0].size + pidx[ab]).astype(np.int32)), jnp.asarray(slot[ent].astype(np.int32))
 
 
-@partial(jax.jit, static_argnames=("terms", "project"))
 def _packed_hessians(x, params, topo, terms, project, rest=None):
-    """(m, d(d+1)/2) element upper triangles (shapes fixed per mesh: compiled once)."""
-    return element_hessians_fast(x, params, topo, terms, project=project, rest=rest, packed=True)
+    """(m, d(d+1)/2) element upper triangles (a kernel compiled once for every mesh)."""
+    return element_hessians_blocked(x, params, topo, terms, project=project, rest=rest, packed=True)
 
 
 @partial(jax.jit, static_argnames="nnz")
