@@ -1,5 +1,9 @@
 """Element Hessians: autodiff (``element_hessians``) vs closed form (``element_hessians_fast``).
 
+Also times ``element_hessians_blocked`` (the closed form in fixed blocks of faces, what Newton
+uses: its first call on a new mesh compiles no kernel once any mesh has been run) and checks
+that it equals ``element_hessians_fast`` bit for bit.
+
 Times both on rectangle(0.3, 0.3, n, n) grids (n = 41, 81, 161 by default) at a
 deformed state (a Gaussian bump plus noise), with bending and pressure, checks
 that they agree, prints a table and merges the results into
@@ -24,7 +28,7 @@ import numpy as np
 
 from flexmold_jax import Material, rectangle  # (importing flexmold_jax turns on x64)
 from flexmold_jax.energy.api import shell_params, topology
-from flexmold_jax.energy.element_hessian import element_hessians_fast
+from flexmold_jax.energy.element_hessian import element_hessians_blocked, element_hessians_fast
 from flexmold_jax.energy.hessian import element_hessians
 from flexmold_jax.energy.shell import rest_geometry, terms_for
 
@@ -58,6 +62,7 @@ def run(n: int, reps: int) -> dict:
         "autodiff": lambda: element_hessians(x, params, topo, terms),
         "fast": lambda: element_hessians_fast(x, params, topo, terms),
         "fast_rest_given": lambda: element_hessians_fast(x, params, topo, terms, rest=rest),
+        "blocked_rest_given": lambda: element_hessians_blocked(x, params, topo, terms, rest=rest),
     }
     out = {"n_grid": n, "n_faces": int(mesh.n_faces)}
     for name, f in fns.items():
@@ -78,6 +83,8 @@ def run(n: int, reps: int) -> dict:
         out[f"{name}_ms_min"] = round(1e3 * min(w), 2)
         out[f"{name}_ms_median"] = round(1e3 * float(np.median(w)), 2)
         out[f"{name}_cpu_ms_median"] = round(1e3 * float(np.median(c)), 2)
+    out["blocked_max_abs_diff"] = float(np.abs(np.asarray(fns["blocked_rest_given"]())
+                                               - np.asarray(fns["fast_rest_given"]())).max())
     out["speedup_median"] = round(out["autodiff_ms_median"] / out["fast_ms_median"], 2)
     return out
 
@@ -94,11 +101,12 @@ def main():
     print(f"XLA_FLAGS: {flags or '(none)'}  {args.tag}  usable cores: {len(os.sched_getaffinity(0))}/{os.cpu_count()}"
           f"  load avg {os.getloadavg()[0]:.1f}  jax {jax.__version__}")
     print(f"{'grid':>8} {'faces':>7} | {'autodiff ms':>12} | {'fast ms':>9} {'(rest given)':>12} | "
-          f"{'speedup':>7} | {'rel err':>8} | {'1st call s (ad/fast)':>20}")
+          f"{'speedup':>7} | {'rel err':>8} | {'1st call s (ad/fast/blocked)':>28} | {'blocked ms':>10}")
     for r in rows:
         print(f"{r['n_grid']:>4}x{r['n_grid']:<3} {r['n_faces']:>7} | {r['autodiff_ms_median']:>12.1f} | "
               f"{r['fast_ms_median']:>9.1f} {r['fast_rest_given_ms_median']:>12.1f} | {r['speedup_median']:>6.1f}x | "
-              f"{r['rel_err_frobenius']:>8.1e} | {r['autodiff_first_call_s']:>9.1f} / {r['fast_first_call_s']:<8.1f}")
+              f"{r['rel_err_frobenius']:>8.1e} | {r['autodiff_first_call_s']:>9.1f} / {r['fast_first_call_s']:.1f} / "
+              f"{r['blocked_rest_given_first_call_s']:<8.1f} | {r['blocked_rest_given_ms_median']:>10.1f}")
     print("(medians of interleaved wall-clock runs; min and CPU time are in the JSON)")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     data = json.loads(OUT.read_text()) if OUT.exists() else {}

@@ -538,7 +538,8 @@ _element_block_jit = jax.jit(_element_block, static_argnames=("terms", "project"
 
 
 def element_hessians_blocked(x_flat, params: ShellParams, topo: Topology, terms: Terms, project: bool = False,
-                             rest: FaceRest | None = None, packed: bool = False, block: int = BLOCK):
+                             rest: FaceRest | None = None, packed: bool = False, block: int = BLOCK,
+                             join: bool = True):
     """:func:`element_hessians_fast` (same arguments, same values) in blocks of ``block`` faces.
 
     The kernel is compiled for the block's shape only, so it is compiled once for every mesh
@@ -546,12 +547,14 @@ def element_hessians_blocked(x_flat, params: ShellParams, topo: Topology, terms:
     another resolution, an interior sub-problem or a test case, recompiles only the small
     programs that cut the faces into blocks (the last one padded with copies of face 0) and
     join the results, not the element Hessians (about 6 s each on this machine). Called
-    eagerly, one kernel call per block; not for use inside ``jax.jit``.
+    eagerly, one kernel call per block; not for use inside ``jax.jit``. ``join=False`` returns
+    the list of blocks, the last one padded (for a consumer that joins them inside its own
+    program, which saves a copy).
     """
     parts = _blocks(x_flat, params.V_rest, topo, rest, terms.bending, block)
     terms = Terms(terms.bending, terms.pressure, False)  # gravity is linear: no Hessian, no separate compile
     out = [_element_block_jit(f, params.material, params.p, terms, project, 16, 16, packed) for f in parts]
-    return _join(out, topo.F.shape[0])
+    return _join(out, topo.F.shape[0]) if join else out
 
 
 @partial(jax.jit, static_argnames=("bending", "block"))

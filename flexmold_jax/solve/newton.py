@@ -167,14 +167,16 @@ def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
 
 
 def _packed_hessians(x, params, topo, terms, project, rest=None):
-    """(m, d(d+1)/2) element upper triangles (a kernel compiled once for every mesh)."""
-    return element_hessians_blocked(x, params, topo, terms, project=project, rest=rest, packed=True)
+    """Element upper triangles (m, d(d+1)/2), as a list of blocks of faces (the last one padded;
+    a kernel compiled once for every mesh)."""
+    return element_hessians_blocked(x, params, topo, terms, project=project, rest=rest, packed=True, join=False)
 
 
 @partial(jax.jit, static_argnames="nnz")
 def _scatter_packed(He, src, dst, nnz):
-    """System values from packed element blocks (recompiled per system size: a small program)."""
-    return jax.ops.segment_sum(He.reshape(-1)[src], dst, num_segments=nnz)
+    """System values from packed element blocks (a list, joined here; recompiled per system size:
+    a small program). Rows past the last face (padding) are never read."""
+    return jax.ops.segment_sum(jnp.concatenate(He).reshape(-1)[src], dst, num_segments=nnz)
 
 
 def _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
@@ -227,8 +229,9 @@ class _Problem:
     """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state).
 
     Free-DOF vectors live on the host (numpy), and the element Hessians are
-    compiled once per mesh: a new pinned set (a contact event) recompiles nothing
-    with ``system="dirichlet"``, and only the small scatter program with "free".
+    compiled once for every mesh (in blocks of faces, ``element_hessians_blocked``):
+    a new pinned set (a contact event) recompiles nothing with ``system="dirichlet"``,
+    and only the small scatter program with "free".
     The rest geometry of ``V_rest`` (n, 3) is computed once: nothing is
     differentiated here.
     """
