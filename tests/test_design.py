@@ -280,8 +280,10 @@ def test_height_search_lowers_boards_that_stand_too_high_back_to_the_made_height
     up = np.array([0.0, 0.01, 0.0])
     high = dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + up).tolist())), s.radius)
                                                      for s in scene.supports))
-    opts = DesignOptions(h0="search", h0_step=0.01, h0_range=(0.0, 0.2), p_bounds=(-1200.0, -500.0), p_tol=1e-3,
-                         rounds=1, max_steps=0, verify=False)
+    made_height = np.mean(np.concatenate([s.array for s in scene.supports])[:, 1])
+    # the made height is the lowest the range allows: an end of h0_range is inside it, rounding or not
+    opts = DesignOptions(h0="search", h0_step=0.01, h0_range=(made_height, 0.2), p_bounds=(-1200.0, -500.0),
+                         p_tol=1e-3, rounds=1, max_steps=0, verify=False)
     design = optimize_supports(high, target.with_pose(target.R, target.t + up), opts)
     tried = design.h0_search
     assert [r["lift_m"] for r in tried] == [0.0, -0.01] and [r["chosen"] for r in tried] == [False, True]
@@ -289,7 +291,7 @@ def test_height_search_lowers_boards_that_stand_too_high_back_to_the_made_height
     assert abs(tried[1]["p_star_pa"] - scene.pressure) < 0.5 and tried[1]["mae_mm"] < 1e-3
     assert tried[1]["D"] < 1e-3 * tried[0]["D"]
     np.testing.assert_allclose(design.target.t, target.t, atol=1e-6)
-    assert design.h0 == pytest.approx(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]), abs=1e-12)
+    assert design.h0 == pytest.approx(made_height, abs=1e-12)
 
 
 def test_a_membrane_on_no_support_is_a_clear_error(made, reachable):

@@ -848,6 +848,9 @@ def _lifted(scene: MachineScene, target: Target, dy: float):
     return dataclasses.replace(scene, supports=supports), target.with_pose(target.R, target.t + up)
 
 
+_H_TOL = 1e-9  # m: heights this close to an end of h0_range count as inside (sums of steps round)
+
+
 def _height_search(scene: MachineScene, target: Target, opts: DesignOptions):
     """The boards' height for ``h0 = "search"`` (see :class:`DesignOptions`), from the supports of ``scene``.
 
@@ -877,7 +880,7 @@ def _height_search(scene: MachineScene, target: Target, opts: DesignOptions):
         if move == 0.0 or move == -direction:
             break
         direction, lift = move, lift + move * opts.h0_step
-        if not opts.h0_range[0] <= base + lift <= opts.h0_range[1]:
+        if not opts.h0_range[0] - _H_TOL <= base + lift <= opts.h0_range[1] + _H_TOL:  # ends included, rounding or not
             break
     first, loop, sc, k, _ = best
     records[k]["chosen"] = True
