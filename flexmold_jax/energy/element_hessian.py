@@ -493,16 +493,28 @@ def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Te
         packed: return only the upper triangles, (m, 3k(3k+1)/2) in row-major
             order of ``np.triu_indices(3k)`` (what a symmetric assembly needs).
     """
-    idx = topo.stencil if terms.bending else topo.F
-    lay = _ROT if terms.bending else np.arange(3)  # rotated per-edge slots with bending
-    xe = x_flat.reshape(-1, 3)[idx[:, lay]]  # (m, [3 edges,] slots, 3)
-    fields = [xe, topo.has_nb] + ([params.V_rest[idx[:, lay]]] if rest is None else list(rest))
+    fields = _element_fields(x_flat, params.V_rest, topo, rest, terms.bending)
     return _element_block(fields, params.material, params.p, terms, project, tile, chunk, packed)
 
 
+def _element_fields(x_flat, V_rest, topo: Topology, rest, bending: bool) -> list:
+    """What :func:`_element_block` reads per element: positions (m, [3 edges,] slots, 3) in the
+    rotated per-edge layout ``_ROT`` with bending (else the face's corners), has_nb (m, 3), then
+    the rest positions in the same layout (``rest`` None) or the four FaceRest leaves."""
+    idx = topo.stencil[:, _ROT] if bending else topo.F
+    return [x_flat.reshape(-1, 3)[idx], topo.has_nb] + ([V_rest[idx]] if rest is None else list(rest))
+
+
+def _pad_rows(fields, rows: int) -> list:
+    """Pad each array of ``fields`` to ``rows`` rows with copies of its first (a finite stand-in)."""
+    m = fields[0].shape[0]
+    if rows == m:
+        return fields
+    return [jnp.concatenate([a, jnp.broadcast_to(a[:1], (rows - m,) + a.shape[1:])]) for a in fields]
+
+
 def _element_block(fields, material, p, terms, project, tile, chunk, packed):
-    """Element Hessians from per-element fields: positions in the layout of ``_ROT`` (m, ...),
-    has_nb (m, 3), then rest positions (same layout) or the four FaceRest leaves."""
+    """Element Hessians from the per-element fields of :func:`_element_fields`."""
     params = ShellParams(material, p, 0.0, jnp.zeros((0, 3)))  # what the kernels read: material, p
     xe, rest = fields[0], None if len(fields) == 3 else fields[2:]
     m, k = xe.shape[0], terms.stencil_size
@@ -510,8 +522,7 @@ def _element_block(fields, material, p, terms, project, tile, chunk, packed):
     per = tile * chunk
     nc = -(-m // per)
     mp = nc * per
-    if mp != m:  # pad with copies of face 0 (finite); dropped at the end
-        fields = [jnp.concatenate([a, jnp.broadcast_to(a[:1], (mp - m,) + a.shape[1:])]) for a in fields]
+    fields = _pad_rows(fields, mp)  # the padding is dropped at the end
     tiles = lambda a: a.reshape((nc, chunk, tile) + a.shape[1:])  # noqa: E731
     if terms.bending:  # (nc, slot, comp, edge, chunk, tile)
         soa = lambda a: jnp.transpose(tiles(a), (0, 4, 5, 3, 1, 2))  # noqa: E731
@@ -559,13 +570,9 @@ def element_hessians_blocked(x_flat, params: ShellParams, topo: Topology, terms:
 
 @partial(jax.jit, static_argnames=("bending", "block"))
 def _blocks(x_flat, V_rest, topo, rest, bending, block):
-    """The per-element fields of :func:`_element_block`, cut into blocks of ``block`` faces."""
-    idx = topo.stencil[:, _ROT] if bending else topo.F
-    fields = [x_flat.reshape(-1, 3)[idx], topo.has_nb] + ([V_rest[idx]] if rest is None else list(rest))
-    m = idx.shape[0]
-    nb = -(-m // block)
-    if nb * block != m:
-        fields = [jnp.concatenate([a, jnp.broadcast_to(a[:1], (nb * block - m,) + a.shape[1:])]) for a in fields]
+    """The per-element fields of :func:`_element_fields`, cut into blocks of ``block`` faces."""
+    nb = -(-topo.F.shape[0] // block)
+    fields = _pad_rows(_element_fields(x_flat, V_rest, topo, rest, bending), nb * block)
     return [[a[i * block:(i + 1) * block] for a in fields] for i in range(nb)]
 
 

@@ -21,7 +21,7 @@ import sparsax
 
 from ..energy.api import topology
 from ..energy.element_hessian import element_hessians_blocked
-from ..energy.hessian import HessianPattern, assemble, hessian_pattern
+from ..energy.hessian import HessianPattern, hessian_pattern
 from ..energy.shell import ShellParams, Terms, rest_geometry, total_energy
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, solve_general, solve_spd
@@ -138,11 +138,6 @@ def _value_and_grad(x, params, topo, terms, rest=None):
 
 _energy = jax.jit(total_energy, static_argnames="terms")
 _rest_geometry = jax.jit(rest_geometry)
-
-
-def _hessian_values(x, params, topo, scatter, terms, project, nnz):
-    """(nnz,) values of the full Hessian pattern."""
-    return assemble(element_hessians_blocked(x, params, topo, terms, project=project), scatter, nnz)
 
 
 def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):

@@ -12,9 +12,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ..energy.api import topology
+from ..energy.api import _hess_vals, topology
 from ..energy.hessian import hessian_pattern
-from ..solve.newton import _hessian_values
 from .solution import Solution
 
 __all__ = ["sensitivity_matrix", "design_dofs"]
@@ -53,5 +52,5 @@ def sensitivity_matrix(solution: Solution, design=None) -> np.ndarray:
 
 
 def _full_hessian_values(ctx, pat):
-    return _hessian_values(jnp.asarray(ctx.x), ctx.params, topology(ctx.mesh), jnp.asarray(pat.scatter),
-                           ctx.terms, False, pat.nnz)
+    return _hess_vals(jnp.asarray(ctx.x), ctx.params, topology(ctx.mesh), jnp.asarray(pat.scatter),
+                      ctx.terms, False, pat.nnz)
