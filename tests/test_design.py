@@ -280,7 +280,9 @@ def test_height_search_lowers_boards_that_stand_too_high_back_to_the_made_height
     up = np.array([0.0, 0.01, 0.0])
     high = dataclasses.replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + up).tolist())), s.radius)
                                                      for s in scene.supports))
-    made_height = np.mean(np.concatenate([s.array for s in scene.supports])[:, 1])
+    mids = np.concatenate([0.5 * (s.array[1:] + s.array[:-1]) for s in scene.supports])
+    lengths = np.concatenate([np.linalg.norm(np.diff(s.array, axis=0), axis=1) for s in scene.supports])
+    made_height = lengths @ mids[:, 1] / lengths.sum()  # the arc-length centroid's height (h0)
     # the made height is the lowest the range allows: an end of h0_range is inside it, rounding or not
     opts = DesignOptions(h0="search", h0_step=0.01, h0_range=(made_height, 0.2), p_bounds=(-1200.0, -500.0),
                          p_tol=1e-3, rounds=1, max_steps=0, verify=False)

@@ -70,7 +70,7 @@ from .icp import icp_pose
 from .metrics import table1_metrics
 from .objective import closest_points, point_to_plane
 from .smoothing import design_graph, mean_edge_length, ring_laplacian, smoothing_operator
-from .supports import InitialSupports, initial_supports
+from .supports import InitialSupports, _centroid, initial_supports
 from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
 
 __all__ = ["DesignOptions", "MoldDesign", "design_mold", "initial_design", "optimize_supports"]
@@ -832,8 +832,9 @@ def _tangent(scene: MachineScene, deflation, opts: DesignOptions):
 
 
 def _support_height(scene: MachineScene) -> float:
-    """Mean height y of the support centerlines' points, m."""
-    return float(np.mean(np.concatenate([s.array for s in scene.supports])[:, 1]))
+    """Height y of the support centerlines' arc-length centroid, m: the h0 of Eq. 7 and of
+    :func:`initial_supports` (a plain mean of the points weights densely sampled stretches more)."""
+    return float(_centroid([s.array for s in scene.supports])[1])
 
 
 def _chosen_lift(records) -> float:
