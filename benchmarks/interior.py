@@ -1,9 +1,10 @@
 """The interior sub-problem on the default scene: speed-up, DOF reduction, difference to the full solve.
 
-    python benchmarks/interior.py [--dp 50] [--dy 0.0002] [--repeats 3]
+    python benchmarks/interior.py [--dp 50] [--dy 0.0002] [--repeats 3] [--run EDGE[:BAND] --coarse C]
 
-Deflates the default scene at its default resolution (the run is shared with
-``benchmarks/resolution.py``'s cache), closes the contact ring, and re-solves
+Deflates the default scene at its default resolution, or with ``--run`` and
+``--coarse`` at another one (specs as in ``benchmarks/resolution.py``, whose
+cache the runs share), closes the contact ring, and re-solves
 with the same pinned set in two ways, the full membrane
 (:func:`flexmold_jax.solve_equilibrium`) and the interior sub-problem
 (:func:`flexmold_jax.machine.solve_interior`), for two changes:
@@ -30,7 +31,7 @@ import flexmold_jax as fm
 from flexmold_jax.machine import interior_problem, solve_interior
 from flexmold_jax.machine.deflate import panel_load
 from flexmold_jax.output import write_json
-from resolution import default_run
+from resolution import default_run, run
 from timing import timed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,10 +42,17 @@ def main():
     ap.add_argument("--dp", type=float, default=50.0, help="pressure change of the re-solve, Pa")
     ap.add_argument("--dy", type=float, default=0.0002, help="lift of one board's contact vertices, m")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--run", help="another mesh: EDGE[:BAND] as in resolution.py (default: the default scene)")
+    ap.add_argument("--coarse", type=float, default=0.03, help="with --run: edge length toward the clamp, m")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "interior.json")
     args = ap.parse_args()
 
-    scene, res, t_deflate, pinned = default_run(args.out.parent / "resolution_runs")
+    cache = ROOT / "benchmarks" / "results" / "resolution_runs"
+    if args.run is None:
+        scene, res, t_deflate, pinned = default_run(cache)
+    else:
+        scene, res, t_deflate = run(args.run, args.coarse, cache)
+        pinned = np.asarray(res.contact) | scene.mesh.boundary_vertex
     mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
     t = time.perf_counter()
     prob = interior_problem(mesh, pinned, bending=scene.bending)
@@ -58,7 +66,7 @@ def main():
     board = np.asarray(res.contact) & (mesh.V_rest[:, 0] > 0.5 * np.abs(mesh.V_rest[:, 2]))
     x_ring[board, 1] += args.dy
     cases = {"pressure": (res.x, scene.pressure - args.dp), "ring": (x_ring, scene.pressure)}
-    out = dict(scene="default", n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
+    out = dict(scene="default" if args.run is None else f"{args.run}, coarse {args.coarse:g}", n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
                full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
                dof_reduction=prob.dof_reduction, band_covers_stencil=bool(covers),
                interior_elements=int(prob.mesh.F.shape[0]), cases={})

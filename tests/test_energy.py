@@ -168,3 +168,38 @@ def test_closed_form_element_hessians_equal_autodiff(meshes, kind, bending, p, r
         a = np.asarray(element_hessians(x, params, topology(mesh), terms, project=project))
         b = np.asarray(element_hessians_fast(x, params, topology(mesh), terms, project=project))
         assert np.linalg.norm(a - b) <= 1e-12 * np.linalg.norm(a)
+
+
+@pytest.mark.parametrize("bending", [True, False])
+def test_blocked_energy_and_gradient_equal_the_fused_sum(meshes, bending, rng):
+    """Blocks of faces (the last one padded) give the fused autodiff energy and gradient, and
+    their tangents with respect to pressure, rest shape and load, to round-off."""
+    import dataclasses
+
+    import jax
+
+    from flexmold_jax.energy import shell_params, terms_for, topology, total_energy
+    from flexmold_jax.energy.blocked import energy_and_gradient_blocked, energy_blocked, rest_geometry_blocked
+    from flexmold_jax.energy.shell import rest_geometry
+
+    mesh = meshes["curved"]
+    assert mesh.n_faces % 32 != 0  # several blocks of 32, the last one padded
+    x = jnp.asarray(_bumped(mesh, rng).ravel())
+    params = shell_params(mesh, MAT, -900.0, 9.81, load=jnp.asarray(rng.random(mesh.n_vertices)))
+    terms, topo = terms_for(params.material, -900.0, 9.81, bending), topology(mesh)
+    E, g = jax.value_and_grad(total_energy)(x, params, topo, terms)
+    rest = rest_geometry_blocked(topo, params.V_rest, block=32)
+    for a, b in zip(rest, rest_geometry(topo, params.V_rest)):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-14 * float(jnp.abs(b).max()))
+    for r in (None, rest):
+        Eb, gb = energy_and_gradient_blocked(x, params, topo, terms, r, block=32)
+        assert abs(Eb - E) <= 1e-13 * abs(E) and abs(energy_blocked(x, params, topo, terms, r, block=32) - E) <= 1e-13 * abs(E)
+        assert float(jnp.abs(gb - g).max()) <= 1e-13 * float(jnp.abs(g).max())
+    with_ = lambda p, Vr, load: dataclasses.replace(params, p=p, V_rest=Vr, load=load)  # noqa: E731
+    args = (params.p, params.V_rest, params.load)
+    tangents = (jnp.asarray(3.0), jnp.asarray(1e-3 * rng.standard_normal(mesh.V_rest.shape)),
+                jnp.asarray(rng.random(mesh.n_vertices)))
+    fused = lambda *a: jax.grad(total_energy)(x, with_(*a), topo, terms)  # noqa: E731
+    blocked = lambda *a: energy_and_gradient_blocked(x, with_(*a), topo, terms, block=32)[1]  # noqa: E731
+    d_ref, d = jax.jvp(fused, args, tangents)[1], jax.jvp(blocked, args, tangents)[1]
+    assert float(jnp.abs(d - d_ref).max()) <= 1e-12 * float(jnp.abs(d_ref).max())

@@ -69,19 +69,23 @@ def test_newton_system_is_the_exact_free_hessian(sheet, dome, system):
     assert np.all(A[rows] - np.diag(np.diag(A))[rows] == 0) and np.all(np.diag(A)[rows] > 0)
 
 
-def test_element_hessians_compile_once_for_every_mesh_and_pinned_set(monkeypatch):
-    """The element Hessian kernel is compiled for a block of faces, not for a mesh: after one
-    solve, a mesh of another size and new pinned sets (contact events, with either system)
-    compile only the small gather and scatter programs, never the element Hessians."""
+def test_element_kernels_compile_once_for_every_mesh_and_pinned_set(monkeypatch):
+    """The element kernels (Hessians, energy and gradient, rest geometry) are compiled for a block
+    of faces, not for a mesh: after one solve, a mesh of another size and new pinned sets (contact
+    events, with either system) compile only the small gather and scatter programs."""
+    import flexmold_jax.energy.blocked as eb
     import flexmold_jax.energy.element_hessian as eh
 
-    kernel = eh._element_block_jit
-    calls = []
-    monkeypatch.setattr(eh, "_element_block_jit", lambda *a: calls.append(1) or kernel(*a))
+    where = {"hessian": (eh, "_element_block_jit"), "energy": (eb, "_kernel"), "rest": (eb, "_rest_kernel")}
+    kernels = {k: getattr(mod, name) for k, (mod, name) in where.items()}
+    calls = {k: [] for k in where}
+    for k, (mod, name) in where.items():
+        monkeypatch.setattr(mod, name, lambda *a, _f=kernels[k], _c=calls[k], **kw: _c.append(1) or _f(*a, **kw))
     first = rectangle(0.2, 0.16, 12, 7)
     solve_equilibrium(first, MAT, first.V_rest, first.boundary_vertex, p=-800.0)
-    before = kernel._cache_size()
-    assert calls and before > 0  # Newton assembles through it
+    compiled = lambda: {k: f._cache_size() for k, f in kernels.items()}  # noqa: E731
+    before = compiled()
+    assert all(calls.values()) and all(before.values())  # Newton evaluates through them
     mesh = rectangle(0.21, 0.17, 14, 9)  # another number of faces
     pinned = mesh.boundary_vertex
     for system in ("free", "dirichlet"):
@@ -89,7 +93,7 @@ def test_element_hessians_compile_once_for_every_mesh_and_pinned_set(monkeypatch
         more[np.argmin(np.linalg.norm(mesh.V_rest, axis=1))] = True  # pin the centre too
         for pins in (pinned, more):
             assert solve_equilibrium(mesh, MAT, mesh.V_rest, pins, p=-800.0, system=system).converged
-    assert kernel._cache_size() == before
+    assert compiled() == before
 
 
 def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(sheet):

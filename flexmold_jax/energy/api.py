@@ -9,12 +9,12 @@ from ..material import Material
 from ..mesh import Mesh
 from .element_hessian import element_hessians_blocked
 from .hessian import assemble, hessian_pattern
-from .shell import ShellParams, Topology, energy_parts_flat, terms_for, total_energy
+from .blocked import energy_and_gradient_blocked
+from .shell import ShellParams, Topology, energy_parts_flat, terms_for
 
 __all__ = ["energy_parts", "energy_gradient", "energy_hessian", "shell_params", "topology"]
 
 _parts = jax.jit(energy_parts_flat, static_argnames="terms")
-_grad = jax.jit(jax.grad(total_energy), static_argnames="terms")
 
 
 def topology(mesh: Mesh) -> Topology:
@@ -67,9 +67,11 @@ def energy_parts(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: b
 
 
 def energy_gradient(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True):
-    """Gradient of the total energy, (3n,) N (flattened [x0, y0, z0, x1, ...])."""
+    """Gradient of the total energy, (3n,) N (flattened [x0, y0, z0, x1, ...]); in blocks of faces
+    (:mod:`.blocked`), so a new mesh compiles only small programs."""
     params = shell_params(mesh, material, p, g)
-    return _grad(_flat(mesh, V), params, topology(mesh), terms_for(params.material, p, g, bending))
+    return energy_and_gradient_blocked(_flat(mesh, V), params, topology(mesh),
+                                       terms_for(params.material, p, g, bending))[1]
 
 
 def _hess_vals(x, params, topo, scatter, terms, project, nnz):

@@ -31,7 +31,8 @@ import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
 from ..energy.api import _flat, shell_params, topology
-from ..energy.shell import ShellParams, Terms, terms_for, total_energy
+from ..energy.blocked import energy_and_gradient_blocked
+from ..energy.shell import ShellParams, Terms, terms_for
 from ..energy.hessian import hessian_pattern
 from ..material import Material
 from ..mesh import Mesh
@@ -103,13 +104,17 @@ class EquilibriumContext:
         return symmetric_matvec(Ai, Aj, Ax, v)
 
 
-@partial(jax.jit, static_argnames="terms")
 def _free_residual(x_free, x_pin, params, topo, free, pin, terms):
-    """Free part of the energy gradient at the positions assembled from (x_free, x_pin), N."""
+    """Free part of the energy gradient at the positions assembled from (x_free, x_pin), N (the
+    gradient in blocks of faces: its tangents compile once for every mesh)."""
+    return energy_and_gradient_blocked(_assemble(x_free, x_pin, free, pin), params, topo, terms)[1][free]
+
+
+@jax.jit
+def _assemble(x_free, x_pin, free, pin):
     n3 = free.shape[0] + pin.shape[0]
-    x = (jnp.zeros(n3, x_free.dtype).at[free].set(x_free, unique_indices=True)
-         .at[pin].set(x_pin, unique_indices=True))
-    return jax.grad(total_energy)(x, params, topo, terms)[free]
+    return (jnp.zeros(n3, x_free.dtype).at[free].set(x_free, unique_indices=True)
+            .at[pin].set(x_pin, unique_indices=True))
 
 
 def _is_tracer(v) -> bool:

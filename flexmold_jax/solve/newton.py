@@ -22,7 +22,8 @@ import sparsax
 from ..energy.api import topology
 from ..energy.element_hessian import element_hessians_blocked
 from ..energy.hessian import HessianPattern, hessian_pattern
-from ..energy.shell import ShellParams, Terms, rest_geometry, total_energy
+from ..energy.blocked import energy_and_gradient_blocked, energy_blocked, rest_geometry_blocked
+from ..energy.shell import ShellParams, Terms
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, solve_general, solve_spd
 from .solution import Solution, Status
@@ -131,13 +132,10 @@ def free_system(pattern: HessianPattern, pinned_dofs: np.ndarray) -> FreeSystem:
     return FreeSystem(free, sel, Ai, Aj, diag[np.argsort(Ai[diag])])
 
 
-@partial(jax.jit, static_argnames="terms")
-def _value_and_grad(x, params, topo, terms, rest=None):
-    return jax.value_and_grad(total_energy)(x, params, topo, terms, rest)
-
-
-_energy = jax.jit(total_energy, static_argnames="terms")
-_rest_geometry = jax.jit(rest_geometry)
+# energy, gradient and rest geometry in blocks of faces: compiled once for every mesh
+_value_and_grad = energy_and_gradient_blocked
+_energy = energy_blocked
+_rest_geometry = rest_geometry_blocked
 
 
 def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
