@@ -11,9 +11,10 @@ The values equal ``total_energy`` and ``jax.grad(total_energy)`` up to the order
 (round-off). Called eagerly, one kernel call per block; ``jax.jvp``, ``jax.vjp`` and ``jax.grad``
 work through it (with respect to positions, material, pressure, gravity, rest positions and load
 alike), as each piece is a jitted JAX function. Inside an outer ``jax.jit`` it works too, but is
-then compiled with the outer program, per mesh. Warm, it costs about 1.5x the fused program
-(the gathers and the scatter of the blocks); in Newton that is a few per cent of an iteration,
-which the factorisation dominates.
+then compiled with the outer program, per mesh. Warm and on its own it costs about twice the
+fused program on 15k faces (the gathers, the element gradients written out and scattered; less
+on small meshes, ``benchmarks/blocked_energy.py``); inside Newton, where the host copy of the
+gradient and the factorisation dominate, the difference is within the noise.
 """
 from __future__ import annotations
 
