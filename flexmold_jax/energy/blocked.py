@@ -29,7 +29,7 @@ from .gravity import gravity_energy, vertex_areas
 from .shell import FaceRest, ShellParams, Terms, Topology, face_energy
 from .stretching import first_fundamental_form
 
-__all__ = ["BLOCK", "energy_blocked", "energy_and_gradient_blocked", "rest_geometry_blocked"]
+__all__ = ["BLOCK", "face_blocks", "energy_blocked", "energy_and_gradient_blocked", "rest_geometry_blocked"]
 
 BLOCK = 1024  # faces per kernel call
 
@@ -41,14 +41,18 @@ def _face_rest(Vs, has_nb, bending: bool) -> FaceRest:
     return FaceRest(abar, jnp.linalg.inv(abar), bbar, 0.5 * jnp.sqrt(jnp.linalg.det(abar)))
 
 
-def _cut(x_flat, V_rest, topo: Topology, rest, bending: bool, block: int):
-    """Per block, the fields of :func:`_gather`, the last block padded with face 0 (weight 0)."""
-    m = topo.F.shape[0]
+def face_blocks(m: int, block: int):
+    """The faces of each block: [(rows (block,) int32, weights (block,) float64)], numpy. The last
+    block is padded with face 0 at weight 0 (a finite stand-in that counts for nothing)."""
     rows = np.zeros(-(-m // block) * block, np.int32)
     rows[:m] = np.arange(m)
     w = (np.arange(rows.size) < m).astype(np.float64)
-    return [_gather(x_flat, V_rest, topo, rest, rows[i:i + block], w[i:i + block], bending)
-            for i in range(0, rows.size, block)]
+    return [(rows[i:i + block], w[i:i + block]) for i in range(0, rows.size, block)]
+
+
+def _cut(x_flat, V_rest, topo: Topology, rest, bending: bool, block: int):
+    """Per block, the fields of :func:`_gather` (one small gather program per mesh, not per block)."""
+    return [_gather(x_flat, V_rest, topo, rest, r, w, bending) for r, w in face_blocks(topo.F.shape[0], block)]
 
 
 @partial(jax.jit, static_argnames="bending")

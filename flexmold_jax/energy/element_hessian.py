@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .blocked import face_blocks
 from .hessian import project_psd
 from .shell import FaceRest, ShellParams, Terms, Topology
 
@@ -497,12 +498,14 @@ def element_hessians_fast(x_flat, params: ShellParams, topo: Topology, terms: Te
     return _element_block(fields, params.material, params.p, terms, project, tile, chunk, packed)
 
 
-def _element_fields(x_flat, V_rest, topo: Topology, rest, bending: bool) -> list:
-    """What :func:`_element_block` reads per element: positions (m, [3 edges,] slots, 3) in the
-    rotated per-edge layout ``_ROT`` with bending (else the face's corners), has_nb (m, 3), then
-    the rest positions in the same layout (``rest`` None) or the four FaceRest leaves."""
-    idx = topo.stencil[:, _ROT] if bending else topo.F
-    return [x_flat.reshape(-1, 3)[idx], topo.has_nb] + ([V_rest[idx]] if rest is None else list(rest))
+def _element_fields(x_flat, V_rest, topo: Topology, rest, bending: bool, rows=slice(None)) -> list:
+    """What :func:`_element_block` reads per element (of the faces ``rows``): positions
+    (m, [3 edges,] slots, 3) in the rotated per-edge layout ``_ROT`` with bending (else the face's
+    corners), has_nb (m, 3), then the rest positions in the same layout (``rest`` None) or the four
+    FaceRest leaves."""
+    idx = (topo.stencil[:, _ROT] if bending else topo.F)[rows]
+    leaves = [V_rest[idx]] if rest is None else [a[rows] for a in rest]
+    return [x_flat.reshape(-1, 3)[idx], topo.has_nb[rows]] + leaves
 
 
 def _pad_rows(fields, rows: int) -> list:
@@ -562,18 +565,14 @@ def element_hessians_blocked(x_flat, params: ShellParams, topo: Topology, terms:
     the list of blocks, the last one padded (for a consumer that joins them inside its own
     program, which saves a copy).
     """
-    parts = _blocks(x_flat, params.V_rest, topo, rest, terms.bending, block)
-    terms = Terms(terms.bending, terms.pressure, False)  # gravity is linear: no Hessian, no separate compile
-    out = [_element_block_jit(f, params.material, params.p, terms, project, 16, 16, packed) for f in parts]
+    kterms = Terms(terms.bending, terms.pressure, False)  # gravity is linear: no Hessian, no separate compile
+    out = [_element_block_jit(_block_fields(x_flat, params.V_rest, topo, rest, terms.bending, r),
+                              params.material, params.p, kterms, project, 16, 16, packed)
+           for r, _ in face_blocks(topo.F.shape[0], block)]
     return _join(out, topo.F.shape[0]) if join else out
 
 
-@partial(jax.jit, static_argnames=("bending", "block"))
-def _blocks(x_flat, V_rest, topo, rest, bending, block):
-    """The per-element fields of :func:`_element_fields`, cut into blocks of ``block`` faces."""
-    nb = -(-topo.F.shape[0] // block)
-    fields = _pad_rows(_element_fields(x_flat, V_rest, topo, rest, bending), nb * block)
-    return [[a[i * block:(i + 1) * block] for a in fields] for i in range(nb)]
+_block_fields = jax.jit(_element_fields, static_argnames="bending")  # one small gather program per mesh
 
 
 @partial(jax.jit, static_argnames="m")
