@@ -66,7 +66,8 @@ def main():
     board = np.asarray(res.contact) & (mesh.V_rest[:, 0] > 0.5 * np.abs(mesh.V_rest[:, 2]))
     x_ring[board, 1] += args.dy
     cases = {"pressure": (res.x, scene.pressure - args.dp), "ring": (x_ring, scene.pressure)}
-    out = dict(scene="default" if args.run is None else f"{args.run}, coarse {args.coarse:g}", n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
+    out = dict(scene="default" if args.run is None else f"{args.run}, coarse {args.coarse:g}",
+               n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
                full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
                dof_reduction=prob.dof_reduction, band_covers_stencil=bool(covers),
                interior_elements=int(prob.mesh.F.shape[0]), cases={})

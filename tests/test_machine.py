@@ -63,6 +63,13 @@ def test_mirror_symmetric_scene_gives_mirror_symmetric_membrane(scene, result):
     assert np.array_equal(result.pinned[mirror], result.pinned)
 
 
+def _flat_ring_scene(**kw):
+    """Flat boards 30 mm up (a flat ring), 4 mm vertex spacing across them."""
+    ring = square_supports(height=0.03, sag_radius=1e9)
+    return default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=None, band_edge=0.004).with_bands(ring),
+                         supports=ring, **kw)
+
+
 def test_flat_ring_gives_the_plain_pinned_static_solve():
     """Flat boards 30 mm up, deflated to -600 Pa, 4 mm vertex spacing across the boards.
 
@@ -71,9 +78,7 @@ def test_flat_ring_gives_the_plain_pinned_static_solve():
     (``schedule.path_spacing = None``) the load steps carry the membrane through every board (a
     slow test below).
     """
-    ring = square_supports(height=0.03, sag_radius=1e9)  # flat boards
-    sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=None, band_edge=0.004).with_bands(ring),
-                       supports=ring)
+    sc = _flat_ring_scene()
     r = deflate(sc, p=-600.0)
     assert min(np.sum(r.contact_curve == i) for i in range(4)) > 0
     sol = fm.solve_equilibrium(sc.mesh, sc.material_model, r.x, r.pinned, -600.0, sc.gravity)
@@ -85,9 +90,7 @@ def test_flat_ring_gives_the_plain_pinned_static_solve():
 @pytest.mark.slow
 def test_without_the_path_test_the_load_steps_carry_the_membrane_through_flat_boards():
     """The control of the test above (a whole second deflation, so out of CI)."""
-    ring = square_supports(height=0.03, sag_radius=1e9)
-    sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=None, band_edge=0.004).with_bands(ring),
-                       supports=ring, schedule=Schedule(path_spacing=None))
+    sc = _flat_ring_scene(schedule=Schedule(path_spacing=None))
     blind = deflate(sc, p=-600.0)
     assert not blind.contact.any() and np.all(blind.x[sc.panel_mask(), 1] < 0.03 - 0.0065)  # through the boards
 
