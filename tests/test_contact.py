@@ -93,3 +93,40 @@ def test_scene_bands_follow_the_supports_and_survive_support_moves():
         MembraneConfig(edge=0.01, band_edge=-0.002)
     assert MembraneConfig(edge=0.01, band_edge=0).band_edge is None  # TOML's way to switch bands off
     assert MembraneConfig(edge=0.04).coarse_edge == 0.04  # the default coarse edge never undercuts edge
+
+
+def _brute_distances(X, segments):
+    """(n, S) point-segment distances, every pair, numpy."""
+    A, B = segments[:, 0], segments[:, 1]
+    t = np.clip(np.einsum("nsk,sk->ns", X[:, None] - A, B - A) / np.sum((B - A) ** 2, axis=1), 0, 1)
+    return np.linalg.norm(X[:, None] - (A + t[..., None] * (B - A)), axis=2)
+
+
+@pytest.mark.parametrize("within", [None, 0.02])
+def test_segment_distances_equal_the_brute_force_minimum(within):
+    """Points near the curves, at their kinks, between boards and far away: the distance is the
+    minimum over every segment (with ``within``, at least wherever that minimum is within it)."""
+    rng = np.random.default_rng(3)
+    s = np.linspace(-0.12, 0.12, 31)
+    curves = [np.stack([np.full_like(s, x) + 0.004 * np.sin(40 * s), 0.05 + 0.02 * s ** 2 * 30, s], 1)
+              for x in (-0.13, 0.13)]
+    curves += [np.stack([s, 0.05 + 0.003 * np.cos(30 * s), np.full_like(s, z)], 1) for z in (-0.13, 0.13)]
+    segments = np.concatenate([np.stack([c[:-1], c[1:]], 1) for c in curves])
+    X = np.concatenate([rng.uniform([-0.3, -0.1, -0.3], [0.3, 0.2, 0.3], (3000, 3)),  # anywhere
+                        np.concatenate(curves) + rng.normal(0, 0.006, (124, 3)),  # near the curves
+                        np.concatenate(curves) + [0.0, 0.0065, 0.0]])  # above the kinks
+    d, c, seg = segment_distances(X, segments, within=within)
+    D = _brute_distances(X, segments)
+    best = D.min(axis=1)
+    measured = np.isfinite(d)
+    assert np.all(measured[best <= (np.inf if within is None else within)]) and measured.sum() > 200
+    # above a kink the two nearest segments tie, and the foot is the mean of theirs (nearer by
+    # ~1e-8 m); everywhere else d is the brute-force minimum
+    second = np.sort(D, axis=1)[:, 1]
+    tie = second ** 2 - best ** 2 <= 1e-9 * best ** 2
+    near = measured & ~tie
+    assert tie.sum() > 50
+    np.testing.assert_allclose(d[near], best[near], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d[tie & measured], best[tie & measured], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(X[near] - c[near], axis=1), d[near], atol=1e-12)
+    assert np.all(D[near, seg[near]] <= best[near] + 1e-9)  # the reported segment is (one of) the nearest

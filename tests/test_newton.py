@@ -98,7 +98,8 @@ def test_element_kernels_compile_once_for_every_mesh_and_pinned_set(monkeypatch)
 
 def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(sheet):
     """A load sequence with a contact-like event (the centre pinned where it is), solved with and
-    without a carried factor: the same equilibria, fewer factorisations, some chord steps."""
+    without a carried factor (with the newly pinned DOFs held exactly in its chord steps, or
+    dropped from them): the same equilibria, fewer factorisations, some chord steps."""
     from flexmold_jax.energy.api import shell_params
     from flexmold_jax.energy.shell import terms_for
     from flexmold_jax.solve import FactorReuse, NewtonOptions, newton_solve
@@ -107,7 +108,7 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     centre = np.argmin(np.linalg.norm(mesh.V_rest, axis=1))
     opts = NewtonOptions(ramp="none", system="dirichlet")
     runs = {}
-    for reuse in (None, FactorReuse()):
+    for name, reuse in (("plain", None), ("reuse", FactorReuse()), ("loose", FactorReuse(pin_exactly=False))):
         x, pin, sols = mesh.V_rest.reshape(-1), pinned.copy(), []
         for k, p in enumerate((-400.0, -450.0, -500.0, -550.0, -600.0)):
             if k == 3:
@@ -116,12 +117,39 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
             assert sol.converged, sol.status
             x = sol.x.reshape(-1)
             sols.append(sol)
-        runs["reuse" if reuse else "plain"] = sols
-    for a, b in zip(runs["plain"], runs["reuse"]):
-        assert np.abs(a.x - b.x).max() < 1e-10
+        runs[name] = sols
+    for a, b, c in zip(runs["plain"], runs["reuse"], runs["loose"]):
+        assert np.abs(a.x - b.x).max() < 1e-10 and np.abs(a.x - c.x).max() < 1e-10
     count = lambda key, run: sum(s.stats[key] for s in runs[run])  # noqa: E731
     assert count("factorizations", "reuse") < count("factorizations", "plain")
     assert count("reused", "reuse") > 0 and count("reused", "plain") == 0
+    # the centre's 3 DOFs, pinned after the carried factor was made, are held exactly by 3 more solves
+    assert count("pinned_solves", "reuse") == 3 and count("pinned_solves", "loose") == 0
+    # ... and the chord step after the event stays good: a factorisation fewer (5 against 6)
+    assert count("factorizations", "reuse") < count("factorizations", "loose")
+
+
+def test_solve_pinned_equals_the_solve_of_the_restricted_system():
+    """x = A^-1 b with some DOFs held at zero, from solves with the whole of A (capacitance
+    form), against a dense solve of A restricted to the other DOFs."""
+    from flexmold_jax.solve.linear import solve_pinned
+
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(40, 40))
+    A = M @ M.T + 40 * np.eye(40)
+    b = rng.normal(size=40)
+    rows = np.array([3, 7, 8, 21, 39])
+    keep = np.setdiff1d(np.arange(40), rows)
+    expected = np.zeros(40)
+    expected[keep] = np.linalg.solve(A[np.ix_(keep, keep)], b[keep])
+    solve = lambda B: np.linalg.solve(A, B)  # noqa: E731
+    x = solve_pinned(solve, b, rows)
+    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    E = np.zeros((40, rows.size))
+    E[rows, np.arange(rows.size)] = 1.0
+    np.testing.assert_allclose(solve_pinned(solve, b + 5 * E.sum(1), rows, Y=solve(E)), expected,
+                               atol=1e-12 * np.abs(expected).max())  # b on the held rows does not matter
+    assert not np.allclose(solve(b)[keep], expected[keep], atol=1e-3)  # the unrestricted solve differs
 
 
 def test_ramped_and_unramped_solves_agree(sheet, dome):

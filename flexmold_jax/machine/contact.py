@@ -164,6 +164,10 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
     depth = R - d
     hit = free & (d < R + tolerance)
     if edges is not None:
+        # a sample inside a pipe lies within half its edge of an endpoint, so only edges with
+        # an endpoint nearer than R + tolerance + their length can hold one (most are far)
+        length = np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1)
+        edges = edges[np.minimum(d[edges[:, 0]], d[edges[:, 1]]) < seg_radius.max() + tolerance + length]
         a, b = edges[:, 0], edges[:, 1]
         first, second = np.where(d[a] <= d[b], a, b), np.where(d[a] <= d[b], b, a)
         pick = np.where(free[first], first, second)  # the free endpoint nearer the pipe

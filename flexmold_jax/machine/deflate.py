@@ -162,9 +162,11 @@ class MachineRun:
         p = sched.inflate_pressure
         pts = np.concatenate([s.array for s in self.scene.supports])
         R = self.seg_radius.max()
+        x = self.mesh.V_rest  # each higher pressure starts from the last inflated state (continuation)
         while p <= sched.max_inflate_pressure:
-            sol = self.solve(self.mesh.V_rest, p)
+            sol = self.solve(x, p)
             if sol.converged:
+                x = sol.x
                 above = height_at(sol.x, self.mesh.F, pts[:, [0, 2]]) - pts[:, 1]
                 gap = self.distances(sol.x)
                 if np.all(above > R + sched.clearance) and np.all(gap[~self.pinned] > sched.clearance):

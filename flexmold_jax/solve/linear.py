@@ -25,7 +25,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import sparsax
 
-__all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "symmetric_matvec",
+__all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "symmetric_matvec",
            "cg_solve", "full_from_upper"]
 
 METHODS = ("cholmod", "klu", "scipy", "cg")
@@ -114,3 +114,30 @@ def solve_general(Ai, Aj, Ax, b, method: str = "klu"):
         A = sp.csc_matrix((v, (r, c)), shape=(n, n))
         return jnp.asarray(spla.splu(A).solve(np.array(b, dtype=np.float64)))
     raise ValueError(f"unknown linear solver {method!r}; choose one of {METHODS}")
+
+
+def solve_pinned(solve, b, rows, Y=None):
+    """Solve A x = b with the DOFs ``rows`` held at zero, from solves with A alone.
+
+    x solves the system of A restricted to the other DOFs (its right-hand side b there) and
+    x[rows] = 0: with z = A^-1 b and Y = A^-1 E (E the unit columns of ``rows``),
+    x = z - Y (Y[rows])^-1 z[rows] (the capacitance form: A x = b + E mu, mu chosen so that
+    x[rows] = 0; b[rows] is therefore irrelevant). Costs one solve per row in ``rows`` (or none
+    with Y given) and one for b, where a new factorisation of the restricted system costs one
+    factorisation.
+
+    Args:
+        solve: B (n,) or (n, k) -> A^-1 B, numpy (e.g. a carried Cholesky factor).
+        b: (n,) right-hand side.
+        rows: (k,) int, the DOFs held at zero.
+        Y: (n, k) A^-1 E if already known.
+    """
+    rows = np.asarray(rows)
+    if Y is None:
+        E = np.zeros((b.shape[0], rows.size))
+        E[rows, np.arange(rows.size)] = 1.0
+        Y = solve(E)
+    z = solve(b)
+    x = z - Y @ np.linalg.solve(Y[rows], z[rows])
+    x[rows] = 0.0  # (round-off)
+    return x

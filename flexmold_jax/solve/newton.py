@@ -23,9 +23,9 @@ from ..energy.api import topology
 from ..energy.element_hessian import element_hessians_blocked
 from ..energy.hessian import HessianPattern, hessian_pattern
 from ..energy.blocked import energy_and_gradient_blocked, energy_blocked, rest_geometry_blocked
-from ..energy.shell import ShellParams, Terms
+from ..energy.shell import ShellParams, Terms, total_energy
 from ..mesh import Mesh
-from .linear import NotPositiveDefinite, solve_general, solve_spd
+from .linear import NotPositiveDefinite, solve_general, solve_pinned, solve_spd
 from .solution import Solution, Status
 
 __all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions", "FactorReuse"]
@@ -91,12 +91,43 @@ class FactorReuse:
     It is kept while such steps are accepted in full and shrink the residual by at least
     ``contraction``; otherwise the next step factors the current Hessian, which is then carried.
     The equilibrium is the same (the stopping test is unchanged); only the path differs.
+
+    With ``system="dirichlet"``, DOFs pinned after the factor was made (contact events) are held
+    fixed in its chord steps exactly (:func:`~flexmold_jax.solve.linear.solve_pinned`): one more
+    solve with the factor per such DOF, once per factor, while there are at most ``max_pinned``
+    of them (more cost about as much as a new factor). Without it (``pin_exactly=False``) those
+    DOFs are free in the step and dropped from it, which turns a chord step after a contact
+    event into a poor one, and a new factorisation follows (TP4's verification deflation: 150
+    factorisations against 60, ``benchmarks/deflation.py``).
     """
 
     contraction: float = 0.25
+    pin_exactly: bool = True
+    max_pinned: int = 240
     values: object = None  # (nnz,) system values of the carried factor
     system: object = None  # the FreeSystem they belong to
+    pinned: object = None  # (n_sys,) bool: the system rows pinned when it was factored
     fresh: bool = False  # set when the next step must factor anew
+    _Y: object = None  # (n_sys, k) the factor's solves A^-1 E for k rows pinned since, by row
+    _rows: object = None  # (k,) sorted
+
+    def carry(self, values, system, pinned):
+        """Carry a new factor (of ``values``, made with the system rows ``pinned``)."""
+        self.values, self.system, self.pinned, self.fresh = values, system, pinned, False
+        self._Y, self._rows = None, np.zeros(0, np.int64)
+
+    def pinned_columns(self, rows, solve):
+        """(n_sys, k) A^-1 E_rows for the carried factor A (``solve(B) = A^-1 B``), each column
+        solved once per factor; returns (columns, how many were solved now)."""
+        missing = np.setdiff1d(rows, self._rows)
+        if missing.size:
+            E = np.zeros((self.pinned.size, missing.size))
+            E[missing, np.arange(missing.size)] = 1.0
+            Y = solve(E) if self._Y is None else np.concatenate([self._Y, solve(E)], axis=1)
+            order = np.argsort(np.concatenate([self._rows, missing]))
+            self._Y, self._rows = Y[:, order], np.concatenate([self._rows, missing])[order]
+        Y = self._Y if self._rows.size == rows.size else self._Y[:, np.searchsorted(self._rows, rows)]
+        return Y, missing.size
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,6 +167,12 @@ def free_system(pattern: HessianPattern, pinned_dofs: np.ndarray) -> FreeSystem:
 _value_and_grad = energy_and_gradient_blocked
 _energy = energy_blocked
 _rest_geometry = rest_geometry_blocked
+# ... and, on a mesh that Newton has evaluated HOT_CALLS times (a deflation: ~900), energy and
+# gradient in one program for that mesh (compiled once, ~1 s), which is faster warm: on TP4's
+# mesh (16896 faces) 15.5 against 22.4 ms median, calls alternating (session 16)
+_fused_value_and_grad = jax.jit(lambda x, params, topo, terms, rest: jax.value_and_grad(total_energy)(
+    x, params, topo, terms, rest), static_argnums=3)
+HOT_CALLS = 200
 
 
 def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
@@ -231,6 +268,7 @@ class _Problem:
 
     def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions, V_rest):
         self.topo = topology(mesh)
+        self.calls = mesh.__dict__.setdefault("_memo", {}).setdefault(("newton_energy_calls", terms), [0])
         self.rest = _rest_geometry(self.topo, V_rest)
         self.terms = terms
         self.pattern = hessian_pattern(mesh, terms.bending)
@@ -247,19 +285,22 @@ class _Problem:
         self.keep = jnp.asarray(free_sys[self.sys.Ai] & free_sys[self.sys.Aj])
         self.diag = jnp.asarray(self.sys.diag)
         self.unit = jnp.asarray(~free_sys)
+        self.pinned_sys = ~free_sys
         self.opts = opts
         self.bar = None
         self.skip_exact = False  # the last exact Hessian was indefinite: go straight to the projected one
         self.bisect_on_indefinite = False  # set by the driver while load bisections are still allowed
         self.t = dict(energy_grad=0.0, hessian=0.0, linear_solve=0.0, line_search=0.0)
-        self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0, reused=0)
+        self.stats = dict(factorizations=0, projected=0, shifted=0, lu_fallbacks=0, reused=0, pinned_solves=0)
         self.reuse = None  # a FactorReuse, set by newton_solve
         self.reused = False  # the last step used the carried factor
 
     def value_grad(self, x, params):
         """(energy J, free gradient (n_free,) N, its inf-norm) at flat positions x (numpy)."""
         t0 = time.perf_counter()
-        E, g = _value_and_grad(x, params, self.topo, self.terms, self.rest)
+        self.calls[0] += 1
+        fn = _fused_value_and_grad if self.calls[0] > HOT_CALLS else _value_and_grad
+        E, g = fn(x, params, self.topo, self.terms, self.rest)
         gf = np.asarray(g)[self.free]
         r = float(np.max(np.abs(gf))) if gf.size else 0.0
         self.t["energy_grad"] += time.perf_counter() - t0
@@ -296,14 +337,32 @@ class _Problem:
         self.stats["factorizations" if factored else "reused"] += 1
         return d
 
+    def _chord(self, c: FactorReuse, gf):
+        """A chord step with the carried factor, the DOFs pinned since it was made held fixed
+        (``FactorReuse.pin_exactly``); None where they are too many."""
+        new = np.nonzero(self.pinned_sys & ~c.pinned)[0] if c.pin_exactly else np.zeros(0, np.int64)
+        if new.size == 0:
+            return self._solve(c.values, -gf, reused=True)
+        if new.size > c.max_pinned:
+            return None
+        t0, n0 = time.perf_counter(), sparsax.factorization_count()
+        solve = lambda B: np.asarray(solve_spd(self.Ai, self.Aj, c.values, B, self.opts.linear_solver))  # noqa: E731
+        Y, solved = c.pinned_columns(new, solve)
+        d = solve_pinned(solve, self._embed(-gf), new, Y)[self.free_pos]
+        self.t["linear_solve"] += time.perf_counter() - t0
+        evicted = self.opts.linear_solver == "cholmod" and sparsax.factorization_count() > n0
+        self.stats["factorizations" if evicted else "reused"] += 1  # (as in _solve)
+        self.stats["pinned_solves"] += solved
+        return d
+
     def newton_step(self, x, params, gf):
         """A descent direction d (free DOFs) for the current iterate."""
         descent = lambda d: bool(np.all(np.isfinite(d))) and float(d @ gf) < 0
         c = self.reuse
         self.reused = c is not None and c.system is self.sys and not c.fresh
         if self.reused:  # a chord step with the carried (positive definite) factor
-            d = self._solve(c.values, -gf, reused=True)
-            if descent(d):
+            d = self._chord(c, gf)
+            if d is not None and descent(d):
                 return d
             self.reused = False
         project = self.opts.hessian == "projected" or self.skip_exact
@@ -313,7 +372,7 @@ class _Problem:
             if descent(d):
                 self.stats["projected"] += project and self.opts.hessian != "projected"
                 if c is not None:
-                    c.values, c.system, c.fresh = Ax, self.sys, False
+                    c.carry(Ax, self.sys, self.pinned_sys)
                 return d
         except NotPositiveDefinite:
             pass

@@ -50,7 +50,9 @@ class Solution:
         timings: seconds per phase (``energy_grad``, ``hessian``, ``linear_solve``,
             ``line_search``, ``total``).
         stats: counts (``factorizations``: numeric factorisations, as CHOLMOD reports them;
-            ``reused``: solves with a factor already computed; ``projected``, ``shifted``, ``lu_fallbacks``).
+            ``reused``: solves with a factor already computed; ``pinned_solves``: extra solves that
+            hold DOFs pinned since a carried factor was made, ``FactorReuse.pin_exactly``;
+            ``projected``, ``shifted``, ``lu_fallbacks``).
         stable: whether the exact free Hessian at ``x`` is positive definite (a
             stable equilibrium; derivatives then use its Cholesky factor, else LU);
             None when not checked (checked whenever derivatives are taken, or
