@@ -29,7 +29,7 @@ from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Support
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = {"TP1": "tp1_trust_1mm_hybrid_refit_pose_h0_search", "TP2": "tp2_trust_2mm_then_1mm_bands_25mm",
+SHIPPED = {"TP1": "tp1_shipped_session16", "TP2": "tp2_trust_2mm_then_1mm_bands_25mm",
            "TP3": "tp3_shipped_session14", "TP4": "tp4_shipped_session15"}
 
 
