@@ -130,3 +130,33 @@ def test_segment_distances_equal_the_brute_force_minimum(within):
     np.testing.assert_allclose(d[tie & measured], best[tie & measured], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(X[near] - c[near], axis=1), d[near], atol=1e-12)
     assert np.all(D[near, seg[near]] <= best[near] + 1e-9)  # the reported segment is (one of) the nearest
+
+
+def test_edge_test_finds_every_edge_sample_inside_a_pipe():
+    """On a mesh coarser than the pipe, edges pass through it between their vertices. Only edges
+    near a pipe are sampled (the rest cannot reach it): the hits and depths must equal a
+    brute-force test of every edge's samples at 1/4, 1/2, 3/4, the nearer free endpoint hit."""
+    from flexmold_jax import rectangle
+
+    mesh = rectangle(0.2, 0.2, 8, 8)  # 28.6 mm edges, no vertex on the pipe's axis x = 0
+    rng = np.random.default_rng(5)
+    X = mesh.V_rest + np.stack([np.zeros(mesh.n_vertices), rng.uniform(0.0005, 0.008, mesh.n_vertices),
+                                np.zeros(mesh.n_vertices)], 1)
+    free = ~mesh.boundary_vertex
+    E = mesh.edges
+    got = project_to_pipes(X, free, PIPE, np.array([R]), edges=E)
+    d = _brute_distances(X, PIPE)[:, 0]
+    hit, depth = free & (d < R), np.where(free, R - d, -np.inf)
+    near = np.where(d[E[:, 0]] <= d[E[:, 1]], E[:, 0], E[:, 1])
+    pick = np.where(free[near], near, np.where(near == E[:, 0], E[:, 1], E[:, 0]))
+    for t in (0.25, 0.5, 0.75):
+        de = _brute_distances((1 - t) * X[E[:, 0]] + t * X[E[:, 1]], PIPE)[:, 0]
+        inside = (de < R) & free[pick]
+        hit[pick[inside]] = True
+        np.maximum.at(depth, pick[inside], (R - de)[inside])
+    edge_only = hit & ~(free & (d < R))
+    assert edge_only.sum() >= 3  # the case this test is about: contacts that only an edge sees
+    assert np.array_equal(got.hit, hit)
+    measured = np.isfinite(got.depth)  # free vertices within reach of the pipe
+    assert np.all(depth[~measured] < 0) and measured.sum() > 10
+    np.testing.assert_allclose(got.depth[measured], depth[measured], atol=1e-12)
