@@ -66,12 +66,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--panel", default="TP4", choices=sorted(SHIPPED))
     ap.add_argument("--label", default="", help="a name for this run in the JSON")
+    ap.add_argument("--exact-pins", action="store_true",
+                    help="contact.exact_pins on (chord steps hold newly pinned DOFs exactly; the config's setting otherwise)")
     ap.add_argument("--compare", type=Path, help="a membrane (n, 3) saved by --save: report the largest difference")
     ap.add_argument("--save", type=Path, help="save the final membrane (n, 3) here (.npy)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "deflation.json")
     args = ap.parse_args()
 
     scene, p_star = shipped_scene(args.panel)
+    if args.exact_pins:
+        scene = replace(scene, contact=replace(scene.contact, exact_pins=True))
     deflate_mod = importlib.import_module("flexmold_jax.machine.deflate")
     contact_mod = importlib.import_module("flexmold_jax.machine.contact")
     count = collections.Counter()
@@ -82,6 +86,7 @@ def main():
     res = fm.deflate(scene, p=p_star)
     total = time.perf_counter() - t
     record = dict(label=args.label, panel=args.panel, p_star_pa=p_star, n_vertices=int(scene.mesh.n_vertices),
+                  reuse_factor=scene.contact.reuse_factor, exact_pins=scene.contact.exact_pins,
                   wall_s=total, phases_s=res.timings, load_steps=len(res.steps), contact_events=len(res.events),
                   inflate_pressure_pa=res.inflate_pressure, counts={k: v for k, v in count.items() if not k.endswith("_s")},
                   seconds={k: round(v, 3) for k, v in count.items() if k.endswith("_s")},

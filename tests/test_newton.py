@@ -108,7 +108,7 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     centre = np.argmin(np.linalg.norm(mesh.V_rest, axis=1))
     opts = NewtonOptions(ramp="none", system="dirichlet")
     runs = {}
-    for name, reuse in (("plain", None), ("reuse", FactorReuse()), ("loose", FactorReuse(pin_exactly=False))):
+    for name, reuse in (("plain", None), ("reuse", FactorReuse(pin_exactly=True)), ("loose", FactorReuse())):
         x, pin, sols = mesh.V_rest.reshape(-1), pinned.copy(), []
         for k, p in enumerate((-400.0, -450.0, -500.0, -550.0, -600.0)):
             if k == 3:

@@ -138,7 +138,7 @@ class MachineRun:
         # round-off: contact is decided on positions accurate to ~1e-9 m anyway
         self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80,
                                    system="dirichlet", progress=False)
-        self.reuse = FactorReuse() if scene.contact.reuse_factor else None  # one factor for the whole run
+        self.reuse = FactorReuse(pin_exactly=scene.contact.exact_pins) if scene.contact.reuse_factor else None  # one factor for the run
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []

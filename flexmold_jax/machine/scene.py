@@ -253,6 +253,10 @@ class ContactConfig:
             of the reachable test target amplifies those 4e-8 m into a different
             design (session 5: verification at the design pose 1.39 mm instead of
             < 0.75 mm; session 6, with a 1 mm trust radius: 0.121 mm instead of 0.051 mm).
+        exact_pins: with ``reuse_factor``, hold the DOFs pinned since the carried factor was made
+            fixed exactly in its chord steps (``FactorReuse.pin_exactly``): far fewer
+            factorisations (TP4's verification: 60 instead of 150), another path. Off by
+            default: on the coarse test mesh it moves a group of contacts to the next load step.
     """
 
     test: Literal["edge", "vertex"] = "edge"
@@ -261,6 +265,7 @@ class ContactConfig:
     max_rounds: int = 60
     loose_tol: float = 1e-4
     reuse_factor: bool = False
+    exact_pins: bool = False
 
     def __post_init__(self):
         _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,

@@ -92,17 +92,20 @@ class FactorReuse:
     ``contraction``; otherwise the next step factors the current Hessian, which is then carried.
     The equilibrium is the same (the stopping test is unchanged); only the path differs.
 
-    With ``system="dirichlet"``, DOFs pinned after the factor was made (contact events) are held
-    fixed in its chord steps exactly (:func:`~flexmold_jax.solve.linear.solve_pinned`): one more
-    solve with the factor per such DOF, once per factor, while there are at most ``max_pinned``
-    of them (more cost about as much as a new factor). Without it (``pin_exactly=False``) those
-    DOFs are free in the step and dropped from it, which turns a chord step after a contact
-    event into a poor one, and a new factorisation follows (TP4's verification deflation: 150
-    factorisations against 60, ``benchmarks/deflation.py``).
+    By default, DOFs pinned after the factor was made (contact events, ``system="dirichlet"``)
+    are free in its chord steps and dropped from them, which turns the chord step after a
+    contact event into a poor one, and a new factorisation follows. With ``pin_exactly`` they
+    are held fixed exactly (:func:`~flexmold_jax.solve.linear.solve_pinned`): one more solve with
+    the factor per such DOF, once per factor, while there are at most ``max_pinned`` of them
+    (more cost about as much as a new factor). TP4's verification deflation then factors 60
+    times instead of 150 (``benchmarks/deflation.py``). The path differs, and on the coarse
+    unbanded test mesh a group of vertices then meets the boards one load step later, stuck
+    elsewhere on the bullnose (6.5 mm); on the banded default mesh TP1's design came out the same
+    to 5e-7 mm. Off by default; ``contact.exact_pins`` turns it on in a machine scene.
     """
 
     contraction: float = 0.25
-    pin_exactly: bool = True
+    pin_exactly: bool = False
     max_pinned: int = 240
     values: object = None  # (nnz,) system values of the carried factor
     system: object = None  # the FreeSystem they belong to
