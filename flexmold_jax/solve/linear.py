@@ -25,8 +25,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import sparsax
 
-__all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "symmetric_matvec",
-           "cg_solve", "full_from_upper"]
+__all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "unit_columns",
+           "symmetric_matvec", "cg_solve", "full_from_upper"]
 
 METHODS = ("cholmod", "klu", "scipy", "cg")
 
@@ -116,6 +116,13 @@ def solve_general(Ai, Aj, Ax, b, method: str = "klu"):
     raise ValueError(f"unknown linear solver {method!r}; choose one of {METHODS}")
 
 
+def unit_columns(n: int, rows) -> np.ndarray:
+    """(n, k) E: the unit columns of the k DOFs ``rows`` (E[rows[j], j] = 1)."""
+    E = np.zeros((n, len(rows)))
+    E[rows, np.arange(len(rows))] = 1.0
+    return E
+
+
 def solve_pinned(solve, b, rows, Y=None):
     """Solve A x = b with the DOFs ``rows`` held at zero, from solves with A alone.
 
@@ -133,10 +140,7 @@ def solve_pinned(solve, b, rows, Y=None):
         Y: (n, k) A^-1 E if already known.
     """
     rows = np.asarray(rows)
-    if Y is None:
-        E = np.zeros((b.shape[0], rows.size))
-        E[rows, np.arange(rows.size)] = 1.0
-        Y = solve(E)
+    Y = solve(unit_columns(b.shape[0], rows)) if Y is None else Y
     z = solve(b)
     x = z - Y @ np.linalg.solve(Y[rows], z[rows])
     x[rows] = 0.0  # (round-off)

@@ -25,7 +25,7 @@ from ..energy.hessian import HessianPattern, hessian_pattern
 from ..energy.blocked import energy_and_gradient_blocked, energy_blocked, rest_geometry_blocked
 from ..energy.shell import ShellParams, Terms, total_energy
 from ..mesh import Mesh
-from .linear import NotPositiveDefinite, solve_general, solve_pinned, solve_spd
+from .linear import NotPositiveDefinite, solve_general, solve_pinned, solve_spd, unit_columns
 from .solution import Solution, Status
 
 __all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions", "FactorReuse"]
@@ -124,9 +124,8 @@ class FactorReuse:
         solved once per factor; returns (columns, how many were solved now)."""
         missing = np.setdiff1d(rows, self._rows)
         if missing.size:
-            E = np.zeros((self.pinned.size, missing.size))
-            E[missing, np.arange(missing.size)] = 1.0
-            Y = solve(E) if self._Y is None else np.concatenate([self._Y, solve(E)], axis=1)
+            Ym = solve(unit_columns(self.pinned.size, missing))
+            Y = Ym if self._Y is None else np.concatenate([self._Y, Ym], axis=1)
             order = np.argsort(np.concatenate([self._rows, missing]))
             self._Y, self._rows = Y[:, order], np.concatenate([self._rows, missing])[order]
         Y = self._Y if self._rows.size == rows.size else self._Y[:, np.searchsorted(self._rows, rows)]
@@ -287,8 +286,8 @@ class _Problem:
         self.free = self.sys.free[self.free_pos]  # free DOFs (a DOF in no element has no force)
         self.keep = jnp.asarray(free_sys[self.sys.Ai] & free_sys[self.sys.Aj])
         self.diag = jnp.asarray(self.sys.diag)
-        self.unit = jnp.asarray(~free_sys)
         self.pinned_sys = ~free_sys
+        self.unit = jnp.asarray(self.pinned_sys)
         self.opts = opts
         self.bar = None
         self.skip_exact = False  # the last exact Hessian was indefinite: go straight to the projected one
@@ -324,13 +323,21 @@ class _Problem:
         out[self.free_pos] = b
         return out
 
-    def _solve(self, Ax, b, reused=False):
+    def _solve(self, Ax, b, reused=False, held=None):
         """Solve with the system values ``Ax``. With CHOLMOD, ``stats`` counts what sparsax really did: a
         solve whose values were already factored (a chord step, unless the factor was evicted from
-        sparsax's cache) counts under "reused", one that factored under "factorizations"."""
+        sparsax's cache) counts under "reused", one that factored under "factorizations".
+        ``held``: (FactorReuse, system rows): hold those rows at zero (:func:`solve_pinned`, with
+        the carried factor's columns for them)."""
         t0, n0 = time.perf_counter(), sparsax.factorization_count()
+        solve = lambda B: np.asarray(solve_spd(self.Ai, self.Aj, Ax, B, self.opts.linear_solver))  # noqa: E731
         try:
-            d = np.asarray(solve_spd(self.Ai, self.Aj, Ax, self._embed(b), self.opts.linear_solver))[self.free_pos]
+            if held is None:
+                d = solve(self._embed(b))[self.free_pos]
+            else:
+                Y, solved = held[0].pinned_columns(held[1], solve)
+                self.stats["pinned_solves"] += solved
+                d = solve_pinned(solve, self._embed(b), held[1], Y)[self.free_pos]
         except NotPositiveDefinite:  # a failed Cholesky is a factorisation attempt
             self.stats["factorizations"] += 1
             raise
@@ -344,19 +351,9 @@ class _Problem:
         """A chord step with the carried factor, the DOFs pinned since it was made held fixed
         (``FactorReuse.pin_exactly``); None where they are too many."""
         new = np.nonzero(self.pinned_sys & ~c.pinned)[0] if c.pin_exactly else np.zeros(0, np.int64)
-        if new.size == 0:
-            return self._solve(c.values, -gf, reused=True)
         if new.size > c.max_pinned:
             return None
-        t0, n0 = time.perf_counter(), sparsax.factorization_count()
-        solve = lambda B: np.asarray(solve_spd(self.Ai, self.Aj, c.values, B, self.opts.linear_solver))  # noqa: E731
-        Y, solved = c.pinned_columns(new, solve)
-        d = solve_pinned(solve, self._embed(-gf), new, Y)[self.free_pos]
-        self.t["linear_solve"] += time.perf_counter() - t0
-        evicted = self.opts.linear_solver == "cholmod" and sparsax.factorization_count() > n0
-        self.stats["factorizations" if evicted else "reused"] += 1  # (as in _solve)
-        self.stats["pinned_solves"] += solved
-        return d
+        return self._solve(c.values, -gf, reused=True, held=(c, new) if new.size else None)
 
     def newton_step(self, x, params, gf):
         """A descent direction d (free DOFs) for the current iterate."""
