@@ -245,6 +245,37 @@ def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, start_
     assert min(moved[:2]) > 1e-3 and 0 < moved[2] <= 2e-4 * (1 + 1e-12), moved
 
 
+OPTAX = dict(GN, optimizer="lbfgs", parametrization="vertex", smoothing=0.0, max_steps=4, rel_tol=0.0)
+
+
+def _optax_run(reachable, start_deflation, monkeypatch, **kw):
+    """One round of an optax ablation on the start's own deflation (the only machine run)."""
+    import flexmold_jax.design.mold as mold
+
+    _, start, target = reachable
+    monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False, record=False: start_deflation)
+    return optimize_supports(start, target, DesignOptions(rounds=1, verify=False, **dict(OPTAX, **kw)))
+
+
+def test_lbfgs_ablation_descends_on_the_raw_gradient(reachable, start_deflation, monkeypatch):
+    """optax L-BFGS on the raw vertex gradient (no smoothing): every one of its 4 steps lowers D,
+    and the model comes closer to the target (measured 0.96 -> 0.17 mm). A wrong sign or
+    pull-back of the gradient leaves no descent step, and the round ends early."""
+    design = _optax_run(reachable, start_deflation, monkeypatch)
+    D = [h["D"] for h in design.history]
+    assert len(D) == 5 and np.all(np.diff(D) < 0), D
+    assert design.metrics["optimized"]["mae_mm"] < 0.5 * design.metrics["initial"]["mae_mm"]
+
+
+def test_adam_ablation_first_step_is_the_learning_rate_per_dof(reachable, start_deflation, monkeypatch):
+    """Adam's first update is -lr g / (|g| + eps) per component (bias-corrected moments of one
+    gradient), so its largest component is the learning rate, to eps / |g|."""
+    lr = 5e-5
+    design = _optax_run(reachable, start_deflation, monkeypatch, optimizer="adam", learning_rate=lr, max_steps=1)
+    step = design.history[1]
+    assert step["halvings"] == 0 and 0.999 * lr < step["eta"] <= lr, step["eta"]
+
+
 def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made, reachable):
     """p* (Eq. 11) on the machine's own membrane, started 400 Pa and 2 mm (in y) away from the truth.
 
