@@ -29,8 +29,8 @@ from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Support
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = {"TP1": "tp1_shipped_session16", "TP2": "tp2_trust_2mm_then_1mm_bands_25mm",
-           "TP3": "tp3_shipped_session14", "TP4": "tp4_shipped_session15"}
+SHIPPED = {"TP1": "tp1_shipped_session16", "TP2": "tp2_shipped_session17",
+           "TP3": "tp3_shipped_session17", "TP4": "tp4_shipped_session17"}
 
 
 def shipped_scene(panel: str):
