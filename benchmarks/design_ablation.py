@@ -7,9 +7,12 @@ of the corners, as in tests/test_design.py, and known boards); the
 design starts from boards lifted or lowered by up to 0.8 mm, pose and pressure
 held at their true values (as in tests/test_design.py). Compared:
 
-* Gauss-Newton (Levenberg-Marquardt in the smoothing metric) on the curve nodes (default),
-* the paper's smoothed gradient descent (Eq. 16) on curve nodes and on free vertices,
-* optax L-BFGS and Adam on the free vertices without smoothing (the ablation of Sec. 5.4.2).
+* Gauss-Newton (Levenberg-Marquardt in the smoothing metric) on the curve nodes (the tests' optimiser),
+* the paper's smoothed gradient descent (Eq. 16, the library default) on curve nodes and on free vertices,
+* optax L-BFGS and Adam on the free vertices without smoothing (the ablation of Sec. 5.4.2);
+  Adam with its default step (0.2 mm per DOF) and a quarter of it. Its steps are not
+  backtracked, and like every variant it stops at the first step that gains less than
+  ``rel_tol`` (here: one that does not lower D).
 
 Reported per variant: accepted steps, optimisation time, final MAE/MAX, the
 re-simulated (verification) MAE, and the roughness of the extracted curves
@@ -36,6 +39,8 @@ VARIANTS = {
     "smoothed descent (vertex, paper)": dict(optimizer="gradient", parametrization="vertex"),
     "lbfgs (vertex, no smoothing)": dict(optimizer="lbfgs", parametrization="vertex", smoothing=0.0),
     "adam (vertex, no smoothing)": dict(optimizer="adam", parametrization="vertex", smoothing=0.0),
+    "adam, lr 5e-5 (vertex, no smoothing)": dict(optimizer="adam", parametrization="vertex", smoothing=0.0,
+                                                  learning_rate=5e-5),
 }
 
 
