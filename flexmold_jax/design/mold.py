@@ -102,9 +102,9 @@ class DesignOptions:
             ``smoothing = 0`` and ``parametrization = "vertex"`` for the paper's
             setting without it).
         learning_rate: Adam's step size, m per step (its first step moves each DOF by
-            lr |g| / (|g| + eps), at most lr). L-BFGS does not use it: its first step is the raw gradient
-            (optax shortens it only where its norm exceeds 1), later ones its
-            quasi-Newton direction, each backtracked on D.
+            lr |g| / (|g| + eps), at most lr). L-BFGS does not use it: its first step
+            is the raw gradient (optax shortens it only where its norm exceeds 1),
+            later ones its quasi-Newton direction, each backtracked on D.
         parametrization: "curve" (default): the design DOFs are displacements of
             the centerline nodes, and each design vertex moves with its pipe's
             cross-section (what moving a board does to membrane stuck on it);
