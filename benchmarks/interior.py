@@ -1,10 +1,12 @@
 """The interior sub-problem on the default scene: speed-up, DOF reduction, difference to the full solve.
 
     python benchmarks/interior.py [--dp 50] [--dy 0.0002] [--repeats 3] [--run EDGE[:BAND] --coarse C]
+    python benchmarks/interior.py --panel TP4 --out benchmarks/results/interior_tp4.json
 
 Deflates the default scene at its default resolution, or with ``--run`` and
 ``--coarse`` at another one (specs as in ``benchmarks/resolution.py``, whose
-cache the runs share), closes the contact ring, and re-solves
+cache the runs share), or with ``--panel`` the verification deflation of a shipped
+design (its boards and p*, as in ``benchmarks/deflation.py``), closes the contact ring, and re-solves
 with the same pinned set in two ways, the full membrane
 (:func:`flexmold_jax.solve_equilibrium`) and the interior sub-problem
 (:func:`flexmold_jax.machine.solve_interior`), for two changes:
@@ -22,6 +24,7 @@ recorded too. Writes benchmarks/results/interior.json.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -44,11 +47,20 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--run", help="another mesh: EDGE[:BAND] as in resolution.py (default: the default scene)")
     ap.add_argument("--coarse", type=float, default=0.03, help="with --run: edge length toward the clamp, m")
+    ap.add_argument("--panel", help="a shipped design's verification state instead (TP1-TP4)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "interior.json")
     args = ap.parse_args()
 
     cache = ROOT / "benchmarks" / "results" / "resolution_runs"
-    if args.run is None:
+    if args.panel is not None:
+        from deflation import shipped_scene
+
+        scene, p_star = shipped_scene(args.panel)
+        t = time.perf_counter()
+        res = fm.deflate(dataclasses.replace(scene, pressure=p_star))
+        scene, t_deflate = dataclasses.replace(scene, pressure=p_star), time.perf_counter() - t
+        pinned = np.asarray(res.contact) | scene.mesh.boundary_vertex
+    elif args.run is None:
         scene, res, t_deflate, pinned = default_run(cache)
     else:
         scene, res, t_deflate = run(args.run, args.coarse, cache)
@@ -66,7 +78,8 @@ def main():
     board = np.asarray(res.contact) & (mesh.V_rest[:, 0] > 0.5 * np.abs(mesh.V_rest[:, 2]))
     x_ring[board, 1] += args.dy
     cases = {"pressure": (res.x, scene.pressure - args.dp), "ring": (x_ring, scene.pressure)}
-    out = dict(scene="default" if args.run is None else f"{args.run}, coarse {args.coarse:g}",
+    name = f"{args.panel} verification" if args.panel else "default" if args.run is None else f"{args.run}, coarse {args.coarse:g}"
+    out = dict(scene=name,
                n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
                full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
                dof_reduction=prob.dof_reduction, band_covers_stencil=bool(covers),
