@@ -29,7 +29,7 @@ from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Support
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = {"TP1": "tp1_shipped_session16", "TP2": "tp2_shipped_session17",
+SHIPPED = {"TP1": "tp1_shipped_session17", "TP2": "tp2_shipped_session17",
            "TP3": "tp3_shipped_session17", "TP4": "tp4_shipped_session17"}
 
 

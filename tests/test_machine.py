@@ -1,4 +1,7 @@
 """The machine scene: contact, symmetry, sub-problems, sensor mode, analytic references, bad scenes."""
+import importlib
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -195,6 +198,18 @@ def test_bad_support_values_are_rejected():
         Support(((0.0, float("nan"), 0.0), (0.1, 0.0, 0.0)))
     with pytest.raises(ValueError, match="radius"):
         Support(((0.0, 0.0, 0.0), (0.1, 0.0, 0.0)), radius=-0.005)
+
+
+def test_chord_contraction_is_checked_and_reaches_the_carried_factor():
+    from flexmold_jax.machine.scene import ContactConfig
+
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="chord_contraction"):
+            ContactConfig(chord_contraction=bad)
+    deflate_module = importlib.import_module("flexmold_jax.machine.deflate")  # (the package exports the function)
+    scene = default_scene()
+    run = deflate_module.MachineRun(replace(scene, contact=ContactConfig(reuse_factor=True, chord_contraction=0.5)))
+    assert run.reuse.contraction == 0.5 and deflate_module.MachineRun(scene).reuse is None
 
 
 def test_supports_the_inflation_cannot_clear_give_a_clear_error():

@@ -108,7 +108,8 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     centre = np.argmin(np.linalg.norm(mesh.V_rest, axis=1))
     opts = NewtonOptions(ramp="none", system="dirichlet")
     runs = {}
-    for name, reuse in (("plain", None), ("reuse", FactorReuse(pin_exactly=True)), ("loose", FactorReuse())):
+    for name, reuse in (("plain", None), ("reuse", FactorReuse(pin_exactly=True)), ("loose", FactorReuse()),
+                        ("lax", FactorReuse(0.9, pin_exactly=True))):
         x, pin, sols = mesh.V_rest.reshape(-1), pinned.copy(), []
         for k, p in enumerate((-400.0, -450.0, -500.0, -550.0, -600.0)):
             if k == 3:
@@ -118,8 +119,8 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
             x = sol.x.reshape(-1)
             sols.append(sol)
         runs[name] = sols
-    for a, b, c in zip(runs["plain"], runs["reuse"], runs["loose"]):
-        assert np.abs(a.x - b.x).max() < 1e-10 and np.abs(a.x - c.x).max() < 1e-10
+    for a, *others in zip(runs["plain"], runs["reuse"], runs["loose"], runs["lax"]):
+        assert all(np.abs(a.x - b.x).max() < 1e-10 for b in others)
     count = lambda key, run: sum(s.stats[key] for s in runs[run])  # noqa: E731
     assert count("factorizations", "reuse") < count("factorizations", "plain")
     assert count("reused", "reuse") > 0 and count("reused", "plain") == 0
@@ -127,6 +128,10 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     assert count("pinned_solves", "reuse") == 3 and count("pinned_solves", "loose") == 0
     # ... and the chord step after the event stays good: a factorisation fewer (5 against 6)
     assert count("factorizations", "reuse") < count("factorizations", "loose")
+    # a laxer contraction keeps the factor through slower chord steps: no more factorisations and
+    # more chord steps (measured 5 and 33 against 5 and 31)
+    assert count("factorizations", "lax") <= count("factorizations", "reuse")
+    assert count("reused", "lax") > count("reused", "reuse")
 
 
 def test_solve_pinned_equals_the_solve_of_the_restricted_system():

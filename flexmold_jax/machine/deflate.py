@@ -138,7 +138,8 @@ class MachineRun:
         # round-off: contact is decided on positions accurate to ~1e-9 m anyway
         self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80,
                                    system="dirichlet", progress=False)
-        self.reuse = FactorReuse(pin_exactly=scene.contact.exact_pins) if scene.contact.reuse_factor else None  # one factor for the run
+        c = scene.contact  # one carried factor for the run
+        self.reuse = FactorReuse(c.chord_contraction, pin_exactly=c.exact_pins) if c.reuse_factor else None
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []

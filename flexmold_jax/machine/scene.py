@@ -257,6 +257,11 @@ class ContactConfig:
             fixed exactly in its chord steps (``FactorReuse.pin_exactly``): far fewer
             factorisations (TP4's verification: 60 instead of 150), another path. Off by
             default: on the coarse test mesh it moves a group of contacts to the next load step.
+        chord_contraction: with ``reuse_factor``, keep the carried factor while a chord step
+            cuts the residual to at most this share of what it was (``FactorReuse.contraction``);
+            a step that does less factors anew. TP4's verification deflation with exact pins
+            (session 17, ``docs/machine.md``): 0.1: 145 factorisations, 160 s; 0.25 (the
+            default): 64, 105 s; 0.5: 29, 86 s; the membranes agree to 4e-8 m.
     """
 
     test: Literal["edge", "vertex"] = "edge"
@@ -266,10 +271,13 @@ class ContactConfig:
     loose_tol: float = 1e-4
     reuse_factor: bool = False
     exact_pins: bool = False
+    chord_contraction: float = 0.25
 
     def __post_init__(self):
         _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,
                  "contact.tolerance >= 0, max_rounds >= 1 and loose_tol > 0 required")
+        _require(0 < self.chord_contraction < 1,
+                 f"contact.chord_contraction must lie in (0, 1), found {self.chord_contraction}")
 
 
 @dataclass(frozen=True)
