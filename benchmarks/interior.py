@@ -56,9 +56,10 @@ def main():
         from deflation import shipped_scene
 
         scene, p_star = shipped_scene(args.panel)
+        scene = dataclasses.replace(scene, pressure=p_star)
         t = time.perf_counter()
-        res = fm.deflate(dataclasses.replace(scene, pressure=p_star))
-        scene, t_deflate = dataclasses.replace(scene, pressure=p_star), time.perf_counter() - t
+        res = fm.deflate(scene)
+        t_deflate = time.perf_counter() - t
         pinned = np.asarray(res.contact) | scene.mesh.boundary_vertex
     elif args.run is None:
         scene, res, t_deflate, pinned = default_run(cache)
@@ -78,7 +79,8 @@ def main():
     board = np.asarray(res.contact) & (mesh.V_rest[:, 0] > 0.5 * np.abs(mesh.V_rest[:, 2]))
     x_ring[board, 1] += args.dy
     cases = {"pressure": (res.x, scene.pressure - args.dp), "ring": (x_ring, scene.pressure)}
-    name = f"{args.panel} verification" if args.panel else "default" if args.run is None else f"{args.run}, coarse {args.coarse:g}"
+    name = (f"{args.panel} verification" if args.panel else
+            "default" if args.run is None else f"{args.run}, coarse {args.coarse:g}")
     out = dict(scene=name,
                n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
                full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
