@@ -109,7 +109,7 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     opts = NewtonOptions(ramp="none", system="dirichlet")
     runs = {}
     for name, reuse in (("plain", None), ("reuse", FactorReuse(pin_exactly=True)), ("loose", FactorReuse()),
-                        ("lax", FactorReuse(0.9, pin_exactly=True))):
+                        ("lax", FactorReuse(contraction=0.9, pin_exactly=True))):
         x, pin, sols = mesh.V_rest.reshape(-1), pinned.copy(), []
         for k, p in enumerate((-400.0, -450.0, -500.0, -550.0, -600.0)):
             if k == 3:

@@ -139,7 +139,7 @@ class MachineRun:
         self.loose = NewtonOptions(tol=max(scene.tol, scene.contact.loose_tol), ramp="none", max_iter=80,
                                    system="dirichlet", progress=False)
         c = scene.contact  # one carried factor for the run
-        self.reuse = FactorReuse(c.chord_contraction, pin_exactly=c.exact_pins) if c.reuse_factor else None
+        self.reuse = FactorReuse(contraction=c.chord_contraction, pin_exactly=c.exact_pins) if c.reuse_factor else None
         self.pinned = self.mesh.boundary_vertex.copy()
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []
