@@ -10,7 +10,7 @@ re-simulation that takes most of a design's time. Records the wall time and its 
 the counts that do not depend on the machine's load: load steps, contact events, Newton
 solves and iterations, Cholesky factorisations and chord solves. ``--compare`` gives the
 largest vertex distance to a membrane saved before (``--save``), m: a change that should not
-alter the result is checked with it. Appends to benchmarks/results/deflation.json.
+alter the result is checked with it (also over the panel region alone). Appends to benchmarks/results/deflation.json.
 """
 from __future__ import annotations
 
@@ -29,8 +29,8 @@ from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Support
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = {"TP1": "tp1_shipped_session17", "TP2": "tp2_shipped_session17",
-           "TP3": "tp3_shipped_session17", "TP4": "tp4_shipped_session17"}
+SHIPPED = {"TP1": "tp1_shipped_session18", "TP2": "tp2_shipped_session18",
+           "TP3": "tp3_shipped_session18", "TP4": "tp4_shipped_session18"}
 
 
 def shipped_scene(panel: str):
@@ -68,6 +68,8 @@ def main():
     ap.add_argument("--label", default="", help="a name for this run in the JSON")
     ap.add_argument("--exact-pins", action="store_true",
                     help="contact.exact_pins on (chord steps hold newly pinned DOFs exactly; the config's setting otherwise)")
+    ap.add_argument("--chord-contraction", type=float,
+                    help="contact.chord_contraction (the config's otherwise)")
     ap.add_argument("--compare", type=Path, help="a membrane (n, 3) saved by --save: report the largest difference")
     ap.add_argument("--save", type=Path, help="save the final membrane (n, 3) here (.npy)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "deflation.json")
@@ -76,6 +78,8 @@ def main():
     scene, p_star = shipped_scene(args.panel)
     if args.exact_pins:
         scene = replace(scene, contact=replace(scene.contact, exact_pins=True))
+    if args.chord_contraction is not None:
+        scene = replace(scene, contact=replace(scene.contact, chord_contraction=args.chord_contraction))
     deflate_mod = importlib.import_module("flexmold_jax.machine.deflate")
     contact_mod = importlib.import_module("flexmold_jax.machine.contact")
     count = collections.Counter()
@@ -87,12 +91,15 @@ def main():
     total = time.perf_counter() - t
     record = dict(label=args.label, panel=args.panel, p_star_pa=p_star, n_vertices=int(scene.mesh.n_vertices),
                   reuse_factor=scene.contact.reuse_factor, exact_pins=scene.contact.exact_pins,
+                  chord_contraction=scene.contact.chord_contraction,
                   wall_s=total, phases_s=res.timings, load_steps=len(res.steps), contact_events=len(res.events),
                   inflate_pressure_pa=res.inflate_pressure, counts={k: v for k, v in count.items() if not k.endswith("_s")},
                   seconds={k: round(v, 3) for k, v in count.items() if k.endswith("_s")},
                   when=time.strftime("%Y-%m-%d %H:%M:%S"))
     if args.compare is not None:
-        record["max_difference_m"] = float(np.abs(res.x - np.load(args.compare)).max())
+        diff = np.linalg.norm(res.x - np.load(args.compare), axis=1)
+        record["max_difference_m"] = float(diff.max())
+        record["panel_max_difference_m"] = float(diff[scene.panel_mask()].max())
     if args.save is not None:
         np.save(args.save, res.x)
     runs = json.loads(args.out.read_text()) if args.out.exists() else []

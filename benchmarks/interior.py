@@ -68,7 +68,14 @@ def main():
         pinned = np.asarray(res.contact) | scene.mesh.boundary_vertex
     mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
     t = time.perf_counter()
-    prob = interior_problem(mesh, pinned, bending=scene.bending)
+    try:
+        prob = interior_problem(mesh, pinned, bending=scene.bending)
+    except ValueError as err:  # e.g. TP3: boards with gaps, the design loop solves the full membrane
+        out = dict(scene=args.panel or args.run or "default", n_vertices=mesh.n_vertices, deflation_s=t_deflate,
+                   ring_closed=False, reason=str(err))
+        write_json(args.out, out)
+        print(f"no interior sub-problem: {err}; wrote {args.out}")
+        return
     t_build = time.perf_counter() - t
     inside = prob.free
     outside_free = ~pinned & ~inside
@@ -83,7 +90,7 @@ def main():
             "default" if args.run is None else f"{args.run}, coarse {args.coarse:g}")
     out = dict(scene=name,
                n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
-               full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
+               ring_closed=True, full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),
                dof_reduction=prob.dof_reduction, band_covers_stencil=bool(covers),
                interior_elements=int(prob.mesh.F.shape[0]), cases={})
     for name, (x0, p) in cases.items():

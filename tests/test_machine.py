@@ -126,6 +126,36 @@ def test_interior_subproblem_reproduces_the_full_solve(scene, result):
     assert diff < 1e-6
 
 
+def test_a_carried_factor_re_solves_to_the_same_equilibria(scene, result):
+    """The design loop's relaxations with one FactorReuse (``reuse=`` of solve_interior and
+    solve_equilibrium): a pressure sequence re-solved with it reaches the same equilibria as
+    without (both stop at the same tolerance) and, after the first, takes chord steps and factors
+    less. Carried from an equilibrium's exact Hessian (``EquilibriumContext.carry``, what the
+    loop does after each gradient), the next re-solve does too."""
+    from flexmold_jax.solve import FactorReuse
+
+    mat, prob = scene.material_model, interior_problem(scene.mesh, result.pinned)
+    cases = {"interior": (prob.mesh, ~prob.free, lambda x, p, **k: solve_interior(prob, mat, x, p, scene.gravity, **k)),
+             "full": (scene.mesh, result.pinned, lambda x, p, **k: fm.solve_equilibrium(
+                 scene.mesh, mat, x, result.pinned, p, scene.gravity, **k))}
+    pressures = scene.pressure - np.array([20.0, 40.0, 60.0])
+    for name, (mesh, pinned, solve) in cases.items():
+        reuse = FactorReuse()
+        carried = [solve(result.x, p, reuse=reuse) for p in pressures]  # (in turn: sparsax keeps one factor)
+        fresh = [solve(result.x, p) for p in pressures]
+        for c, f in zip(carried, fresh):
+            assert c.converged and f.converged and np.abs(c.x - f.x).max() < 1e-10, name
+            assert f.stats["factorizations"] > 0
+        for c, f in zip(carried[1:], fresh[1:]):
+            assert c.stats["reused"] > 0 and c.stats["factorizations"] < f.stats["factorizations"], (name, c.stats)
+        at = fm.solve_equilibrium(mesh, mat, fresh[0].x, pinned, pressures[0], scene.gravity, check_stability=True)
+        reuse = FactorReuse()
+        assert at.context.carry(reuse)
+        nxt = solve(fresh[0].x, pressures[1], reuse=reuse)
+        assert nxt.stats["reused"] > 0 and nxt.stats["factorizations"] < fresh[1].stats["factorizations"], name
+        assert np.abs(nxt.x - fresh[1].x).max() < 1e-10
+
+
 def test_interior_requires_a_closed_ring(scene):
     with pytest.raises(ValueError, match="not closed"):
         interior_problem(scene.mesh, scene.mesh.boundary_vertex)

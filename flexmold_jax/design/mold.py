@@ -63,6 +63,7 @@ from ..machine.interior import interior_problem, solve_interior
 from ..machine.pressure import Target, objective_at, secant_minimize
 from ..machine.scene import MachineScene, Support
 from ..solve.equilibrium import solve_equilibrium
+from ..solve.newton import FactorReuse
 from ..solve.solution import Solution, Status
 from ..solve.sensitivity import sensitivity_matrix
 from .curves import arc_parameter, extract_curve
@@ -187,6 +188,16 @@ class DesignOptions:
             Sec. 6: "the applied pressure range (-600 Pa to -2000 Pa)").
         p_tol: stop the p* search when the pressure update is below this, Pa.
         interior: use the interior sub-problem (False: the full membrane).
+        reuse_factor: carry one Cholesky factor across the loop's solves (chord steps,
+            :class:`~flexmold_jax.solve.FactorReuse`), starting each relaxation from the
+            exact Hessian that the last gradient factored (``EquilibriumContext.carry``).
+            Each relaxation still stops at the scene's tolerance: the equilibria agree to
+            4e-14 m on TP3 and 1e-13 m on TP4. TP3's full-membrane relaxations then take 5-8
+            chord steps and no factorisation, against 4-6 Newton steps each factored
+            (docs/design.md). Off by default: the coarse unbanded mesh of the CI reachable
+            design turns those 1e-13 m into another design (verified at 0.131 mm against
+            0.051 mm), as a 1e-16 m change of the contact distances did (docs/machine.md);
+            the Table-1 configs turn it on.
         curve_smoothing: second-difference weight of the curve extraction.
         verify: re-simulate from scratch with the extracted curves.
         plane_offset: section planes outside the panel boundary, m.
@@ -224,6 +235,7 @@ class DesignOptions:
     p_bounds: tuple = (-2000.0, -600.0)
     p_tol: float = 0.5
     interior: bool = True
+    reuse_factor: bool = False
     curve_smoothing: float = 1e-2
     verify: bool = True
     plane_offset: float = 0.02
@@ -438,6 +450,7 @@ class _Loop:
             except ValueError:
                 pass  # the ring is not closed: fall back to the full membrane
         self.sub_mesh = self.mesh if self.sub is None else self.sub.mesh
+        self.reuse = FactorReuse() if opts.reuse_factor else None  # one factor for the relaxations
         self.sub_pinned = self.pinned if self.sub is None else ~self.sub.free
         # pipe normals and foot points of the design vertices on their curves
         curves = [s.array for s in scene.supports]
@@ -514,22 +527,30 @@ class _Loop:
         """D and its gradient with respect to "p" (float) or "x" ((n, 3), design rows), correspondences fixed."""
         tg = self.target
         corr = closest_points(self.x, self.F, tg.posed)
-        D = lambda x: point_to_plane(x, self.F, corr, tg.posed, weights=tg.weights)
+        solved = {}
+
+        def D(V, q):
+            solved["sol"] = self._solve(V, q)
+            return point_to_plane(solved["sol"].x, self.F, corr, tg.posed, weights=tg.weights)
+
         if wrt == "p":
-            val, g = jax.value_and_grad(lambda q: D(self._solve(self.x, q).x))(float(p))
-            return float(val), float(g)
-        val, g = jax.value_and_grad(lambda V: D(self._solve(V, self.p).x))(self.x)
-        return float(val), np.asarray(g)
+            val, g = jax.value_and_grad(lambda q: D(self.x, q))(float(p))
+        else:
+            val, g = jax.value_and_grad(lambda V: D(V, self.p))(self.x)
+        if self.reuse is not None:  # the next relaxations' chord steps start from the exact Hessian here
+            solved["sol"].context.carry(self.reuse)
+        return float(val), (float(g) if wrt == "p" else np.asarray(g))
 
     def relax(self, x, p=None):
         """Interior (or full) equilibrium at p (default p*) with the pinned rows of x held; None if it fails."""
         p = self.p if p is None else p
         if self.sub is None:
             sol = solve_equilibrium(self.mesh, self.mat, x, self.pinned, p, self.scene.gravity,
-                                    bending=self.scene.bending, load=self.load, tol=self.scene.tol, ramp="auto")
+                                    bending=self.scene.bending, load=self.load, tol=self.scene.tol, ramp="auto",
+                                    reuse=self.reuse)
         else:
             sol = solve_interior(self.sub, self.mat, x, p, self.scene.gravity, bending=self.scene.bending,
-                                 load=self.load, tol=self.scene.tol)
+                                 load=self.load, tol=self.scene.tol, reuse=self.reuse)
         return np.asarray(sol.x) if sol.converged else None
 
     # -- steps -------------------------------------------------------------------------------

@@ -75,8 +75,11 @@ def interior_problem(mesh: Mesh, pinned: np.ndarray, seed_xz=(0.0, 0.0), bending
 
 
 def solve_interior(problem: InteriorProblem, material, x, p, g=9.81, *, bending=True, load=None,
-                   **options) -> Solution:
+                   reuse=None, **options) -> Solution:
     """Equilibrium of the interior with every other vertex held at ``x`` (n, 3), m.
+
+    ``reuse``: an optional :class:`~flexmold_jax.solve.FactorReuse` carried across re-solves
+    of this sub-problem (chord steps; the same equilibrium). ``options``: NewtonOptions fields.
 
     Returns a :class:`~flexmold_jax.solve.Solution` over all vertices (outside unchanged).
     """
@@ -86,4 +89,4 @@ def solve_interior(problem: InteriorProblem, material, x, p, g=9.81, *, bending=
     params = shell_params(mesh, material, p, g, load=load)
     terms = terms_for(params.material, p, g, bending)
     opts = NewtonOptions(**{"ramp": "none", **options})
-    return newton_solve(mesh, params, terms, np.reshape(x, -1), ~problem.free, opts)
+    return newton_solve(mesh, params, terms, np.reshape(x, -1), ~problem.free, opts, reuse)

@@ -37,7 +37,7 @@ from ..energy.hessian import hessian_pattern
 from ..material import Material
 from ..mesh import Mesh
 from .linear import NotPositiveDefinite, full_from_upper, solve_spd, symmetric_matvec, _cholmod, _klu
-from .newton import NewtonOptions, _system, _system_hessian, newton_solve
+from .newton import FactorReuse, NewtonOptions, _system, _system_hessian, newton_solve
 from .solution import EquilibriumError, Solution
 
 __all__ = ["solve_equilibrium", "EquilibriumContext"]
@@ -89,6 +89,18 @@ class EquilibriumContext:
                 memo["stable"] = False
         return memo["stable"]
 
+    def carry(self, reuse: FactorReuse) -> bool:
+        """Make the exact free Hessian at this solution the carried factor of ``reuse`` (when it
+        is positive definite; its factor is then cached already, or made once here), so that the
+        chord steps of a nearby solve on this pinned set (``solve_equilibrium(..., reuse=reuse)``)
+        start from it. Returns whether it was carried."""
+        if not self.check_stability():
+            return False
+        sys = _system(self.mesh, hessian_pattern(self.mesh, self.terms.bending), self.terms.bending,
+                      np.repeat(self.pinned, 3), "free")[0]
+        reuse.carry(self.free_hessian()[2], sys, np.zeros(sys.free.size, bool))
+        return True
+
     def solve(self, b):
         """H_ff^{-1} b with the exact Hessian: Cholesky if stable, else LU (traceable in b)."""
         Ai, Aj, Ax = self.free_hessian()
@@ -132,7 +144,7 @@ def _concrete(tree):
 
 def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9.81, *,
                       bending: bool = True, V_rest=None, load=None, check_stability: bool = False,
-                      **options) -> Solution:
+                      reuse: FactorReuse | None = None, **options) -> Solution:
     """Static equilibrium of the shell with pinned vertices (Dirichlet, no slip), differentiable.
 
     Args:
@@ -149,6 +161,9 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
         load: optional (n,) extra downward vertex loads, N (e.g. a cast panel's weight).
         check_stability: factor the exact Hessian at the solution and report
             ``Solution.stable`` (always done when derivatives are taken).
+        reuse: a :class:`~flexmold_jax.solve.FactorReuse` shared by a sequence of nearby
+            solves on one pinned set (chord steps with its carried factor; the stopping
+            test, and so the equilibrium, is unchanged; derivatives are unaffected).
         **options: :class:`~flexmold_jax.solve.NewtonOptions` fields (tol, max_iter,
             ramp, linear_solver, hessian, progress, throw, ...).
 
@@ -173,7 +188,7 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
 
     def forward(x_pin, prm):
         x_start = x0_c.at[pin].set(x_pin)
-        sol = newton_solve(mesh, prm, terms, x_start, pinned, opts)
+        sol = newton_solve(mesh, prm, terms, x_start, pinned, opts, reuse)
         ctx = EquilibriumContext(mesh, terms, pinned, prm, np.asarray(sol.x).reshape(-1))
         if sol.converged and (check_stability or traced):
             sol = replace(sol, stable=ctx.check_stability())
