@@ -192,9 +192,9 @@ class DesignOptions:
             :class:`~flexmold_jax.solve.FactorReuse`), starting each relaxation from the
             exact Hessian that the last gradient factored (``EquilibriumContext.carry``).
             Each relaxation still stops at the scene's tolerance: the equilibria agree to
-            4e-14 m on TP3 and 1e-13 m on TP4. TP3's full-membrane relaxations then take 5-8
-            chord steps and no factorisation, against 4-6 Newton steps each factored
-            (docs/design.md). Off by default: the coarse unbanded mesh of the CI reachable
+            4e-14 m on TP3 and 1e-13 m on TP4. After the first, TP3's full-membrane
+            relaxations take 5-8 chord steps and no factorisation, against 4-6 Newton steps
+            each factored (docs/design.md). Off by default: the coarse unbanded mesh of the CI reachable
             design turns those 1e-13 m into another design (verified at 0.131 mm against
             0.051 mm), as a 1e-16 m change of the contact distances did (docs/machine.md);
             the Table-1 configs turn it on.
