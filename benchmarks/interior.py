@@ -67,11 +67,13 @@ def main():
         scene, res, t_deflate = run(args.run, args.coarse, cache)
         pinned = np.asarray(res.contact) | scene.mesh.boundary_vertex
     mesh, mat, load = scene.mesh, scene.material_model, panel_load(scene)
+    name = (f"{args.panel} verification" if args.panel else
+            "default" if args.run is None else f"{args.run}, coarse {args.coarse:g}")
     t = time.perf_counter()
     try:
         prob = interior_problem(mesh, pinned, bending=scene.bending)
     except ValueError as err:  # e.g. TP3: boards with gaps, the design loop solves the full membrane
-        out = dict(scene=args.panel or args.run or "default", n_vertices=mesh.n_vertices, deflation_s=t_deflate,
+        out = dict(scene=name, n_vertices=mesh.n_vertices, deflation_s=t_deflate,
                    ring_closed=False, reason=str(err))
         write_json(args.out, out)
         print(f"no interior sub-problem: {err}; wrote {args.out}")
@@ -86,8 +88,6 @@ def main():
     board = np.asarray(res.contact) & (mesh.V_rest[:, 0] > 0.5 * np.abs(mesh.V_rest[:, 2]))
     x_ring[board, 1] += args.dy
     cases = {"pressure": (res.x, scene.pressure - args.dp), "ring": (x_ring, scene.pressure)}
-    name = (f"{args.panel} verification" if args.panel else
-            "default" if args.run is None else f"{args.run}, coarse {args.coarse:g}")
     out = dict(scene=name,
                n_vertices=mesh.n_vertices, deflation_s=t_deflate, build_s=t_build,
                ring_closed=True, full_free_dofs=prob.full_free_dofs, interior_free_dofs=3 * int(inside.sum()),

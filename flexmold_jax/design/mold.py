@@ -194,10 +194,10 @@ class DesignOptions:
             Each relaxation still stops at the scene's tolerance: the equilibria agree to
             4e-14 m on TP3 and 1e-13 m on TP4. After the first, TP3's full-membrane
             relaxations take 5-8 chord steps and no factorisation, against 4-6 Newton steps
-            each factored (docs/design.md). Off by default: the coarse unbanded mesh of the CI reachable
-            design turns those 1e-13 m into another design (verified at 0.131 mm against
-            0.051 mm), as a 1e-16 m change of the contact distances did (docs/machine.md);
-            the Table-1 configs turn it on.
+            each factored (docs/design.md). Off by default: the coarse unbanded mesh of the
+            CI reachable design turns those 1e-13 m into another design (verified at 0.131 mm
+            against 0.051 mm), as a 1e-16 m change of the contact distances did
+            (docs/machine.md); the Table-1 configs turn it on.
         curve_smoothing: second-difference weight of the curve extraction.
         verify: re-simulate from scratch with the extracted curves.
         plane_offset: section planes outside the panel boundary, m.
@@ -450,8 +450,8 @@ class _Loop:
             except ValueError:
                 pass  # the ring is not closed: fall back to the full membrane
         self.sub_mesh = self.mesh if self.sub is None else self.sub.mesh
-        self.reuse = FactorReuse() if opts.reuse_factor else None  # one factor for the relaxations
         self.sub_pinned = self.pinned if self.sub is None else ~self.sub.free
+        self.reuse = FactorReuse() if opts.reuse_factor else None  # one factor for the loop's solves
         # pipe normals and foot points of the design vertices on their curves
         curves = [s.array for s in scene.supports]
         self.normals = np.zeros((self.mesh.n_vertices, 3))

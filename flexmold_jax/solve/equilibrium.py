@@ -68,14 +68,18 @@ class EquilibriumContext:
         built with ``system="free"`` (memoised on the mesh), so it is not rebuilt here."""
         memo = self.__dict__.setdefault("_memo", {})
         if "H" not in memo:
-            pat = hessian_pattern(self.mesh, self.terms.bending)
-            sys, src, dst, Ai, Aj = _system(self.mesh, pat, self.terms.bending, np.repeat(self.pinned, 3), "free")
+            sys, src, dst, Ai, Aj = self._free_system()
             if sys.free.size != self.free_dofs.size:
                 raise ValueError("a free vertex that is in no element has no stiffness: pin it")
             Ax = _system_hessian(jnp.asarray(self.x), self.params, topology(self.mesh), src, dst, self.terms,
                                  False, sys.sel.size)
             memo["H"] = (Ai, Aj, Ax)
         return memo["H"]
+
+    def _free_system(self):
+        """(FreeSystem, src, dst, Ai, Aj) of this pinned set, as Newton's ``system="free"`` (memoised on the mesh)."""
+        pat = hessian_pattern(self.mesh, self.terms.bending)
+        return _system(self.mesh, pat, self.terms.bending, np.repeat(self.pinned, 3), "free")
 
     def check_stability(self) -> bool:
         """Factor the exact free Hessian once (the factor stays cached for derivatives)."""
@@ -96,8 +100,7 @@ class EquilibriumContext:
         start from it. Returns whether it was carried."""
         if not self.check_stability():
             return False
-        sys = _system(self.mesh, hessian_pattern(self.mesh, self.terms.bending), self.terms.bending,
-                      np.repeat(self.pinned, 3), "free")[0]
+        sys = self._free_system()[0]
         reuse.carry(self.free_hessian()[2], sys, np.zeros(sys.free.size, bool))
         return True
 
