@@ -155,7 +155,12 @@ def main(argv=None) -> int:
                     help="override a DesignOptions field for every panel (VALUE in TOML syntax; a bare word is a "
                          "string), e.g. --design trust_radius=0.001 --design contact_motion=hybrid")
     ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--no-compile-cache", action="store_true",
+                    help="do not use JAX's persistent compilation cache (flexmold_jax/compilation_cache.py)")
     args = ap.parse_args(argv)
+    if args.from_results is None and not args.no_compile_cache:
+        from flexmold_jax import enable_compilation_cache
+        enable_compilation_cache(keep_existing=True)
 
     from flexmold_jax.config import ConfigError
     from flexmold_jax.output import write_json

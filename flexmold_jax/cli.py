@@ -14,7 +14,9 @@ it runs the machine (inflate, deflate onto the supports). ``design`` and
 mistakes (missing or unreadable config, unknown key, bad value, unknown panel,
 unreadable panel file) end with a one-line ``flexmold: error: ...`` and exit
 code 2; a run that fails numerically ends with exit code 1 (set
-``FLEXMOLD_DEBUG=1`` for the traceback).
+``FLEXMOLD_DEBUG=1`` for the traceback). ``simulate``, ``design`` and ``facade``
+turn on JAX's persistent compilation cache (:mod:`flexmold_jax.compilation_cache`;
+``flexmold --no-compile-cache COMMAND ...`` runs without it).
 """
 from __future__ import annotations
 
@@ -28,9 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .compilation_cache import enable_compilation_cache
+
 __all__ = ["main", "build_parser"]
 
 ROOT = Path(__file__).resolve().parents[1]
+CACHED_COMMANDS = ("simulate", "design", "facade")  # bench measures compilation; panels compiles little
 
 
 class UsageError(ValueError):
@@ -310,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "  flexmold design experiments/configs/default.toml --out out/default\n"
                             "  flexmold facade experiments/configs/facade.toml --workers 2\n"
                             "  flexmold panels --json\n  flexmold bench --quick")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not use JAX's persistent compilation cache (FLEXMOLD_JAX_CACHE, default "
+                             "~/.cache/flexmold_jax/jax) for simulate, design and facade")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     sim = _sub(sub, "simulate", "clamped membrane under suction (default example), or a machine scene TOML",
@@ -380,6 +388,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     debug = os.environ.get("FLEXMOLD_DEBUG", "") not in ("", "0")
     try:
+        if args.command in CACHED_COMMANDS and not args.no_compile_cache:
+            enable_compilation_cache(keep_existing=True)
         return args.run(args)
     except (ConfigError, ValueError, OSError) as err:
         if debug:

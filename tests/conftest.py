@@ -2,17 +2,14 @@
 import os
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
-import flexmold_jax  # noqa: F401  (turns on x64)
+import flexmold_jax  # turns on x64
 
 ROOT = Path(__file__).resolve().parents[1]
 # a persistent compilation cache outside the checkout, so fresh clones on the same machine reuse it
-CACHE = Path(os.environ.get("FLEXMOLD_JAX_CACHE", Path.home() / ".cache" / "flexmold_jax" / "jax"))
-jax.config.update("jax_compilation_cache_dir", str(CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+CACHE = flexmold_jax.enable_compilation_cache(min_compile_seconds=0.5)
 
 
 def reference_dir() -> Path:

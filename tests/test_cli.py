@@ -11,6 +11,7 @@ import sys
 import types
 from pathlib import Path
 
+import meshio
 import numpy as np
 import pytest
 
@@ -379,6 +380,40 @@ def test_simulate_default_example(tmp_path, capsys):
     assert (tmp_path / "membrane.vtu").is_file() and json.loads((tmp_path / "summary.json").read_text())["converged"]
     code, _, err = run_cli(capsys, "simulate", "--edge", "-1")
     assert_user_error(code, err, "--edge")
+
+
+def test_simulate_fills_the_compilation_cache_unless_told_not_to(tmp_path):
+    """`flexmold simulate` stores its compiled programs in FLEXMOLD_JAX_CACHE, and a second run
+    loads them and gives the same membrane to the last bit; `--no-compile-cache` stores none,
+    and a JAX_COMPILATION_CACHE_DIR set by the caller is used instead."""
+    def run(cache, *flags, jax_dir=None):
+        env = dict(os.environ, JAX_PLATFORMS="cpu", FLEXMOLD_JAX_CACHE=str(cache))
+        for k in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"):
+            env.pop(k, None)  # the suite's own cache (conftest), inherited
+        if jax_dir is not None:
+            env["JAX_COMPILATION_CACHE_DIR"] = str(jax_dir)
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        r = subprocess.run(_console() + list(flags) + ["simulate", "--out", str(out), "--edge", "0.08"],
+                           capture_output=True, text=True, env=env, timeout=300)
+        assert r.returncode == 0, r.stderr
+        return meshio.read(out / "membrane.vtu").points, sorted(p.name for p in cache.glob("*")) if cache.exists() else []
+
+    x1, first = run(tmp_path / "cache")
+    x2, second = run(tmp_path / "cache")
+    assert len(first) > 10 and second == first  # the second run compiled nothing new
+    np.testing.assert_array_equal(x1, x2)
+    _, none = run(tmp_path / "off", "--no-compile-cache")
+    assert none == []
+    _, unused = run(tmp_path / "unused", jax_dir=tmp_path / "callers")
+    assert unused == [] and list((tmp_path / "callers").glob("*"))  # with JAX's own threshold (1 s)
+
+
+def test_enable_compilation_cache_rejects_a_bad_threshold(tmp_path):
+    from flexmold_jax import enable_compilation_cache
+
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="min_compile_seconds"):
+            enable_compilation_cache(tmp_path, min_compile_seconds=bad)
 
 
 # -- reproduce_table1 --from-results -----------------------------------------------------------------

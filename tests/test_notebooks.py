@@ -1,9 +1,9 @@
 """The notebooks execute end to end (small settings; FLEXMOLD_NOTEBOOK_FULL=1 for full ones).
 
 Each notebook asserts its own acceptance checks in its cells, so running it is a test. The kernels
-share the suite's persistent JIT compilation cache (see conftest.py), so a rerun skips compilation.
+share the suite's persistent JIT compilation cache (conftest.py turns it on, and its environment
+variables reach the kernels), so a rerun skips compilation.
 """
-import os
 from pathlib import Path
 
 import nbformat
@@ -12,7 +12,6 @@ from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 EXPECTED = {"gradient_check", "solver_ablation", "resolution_study", "weingarten_ablation"}
-CACHE = Path(os.environ.get("FLEXMOLD_JAX_CACHE", Path.home() / ".cache" / "flexmold_jax" / "jax"))
 
 
 def test_expected_notebooks_present():
@@ -20,8 +19,6 @@ def test_expected_notebooks_present():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, monkeypatch):
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(CACHE))  # read by jax in the kernel
-    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+def test_notebook_runs(path):
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
