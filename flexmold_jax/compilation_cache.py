@@ -2,7 +2,7 @@
 
 A design compiles some 250-320 XLA programs: energies, gradients and Hessians on the membrane
 and on each interior sub-problem, the contact kernels, ICP, the Weingarten solve. On this 2-core
-machine that is 25-30 s of a TP1 design. A compiled program depends only on the function and
+machine that is 22-28 s of a TP1 design. A compiled program depends only on the function and
 its argument shapes, so a later run on the same machine mesh can load it from disk. It loads
 the same executable, so the results are bit-identical: TP1 with one design round took 168 s
 with an empty cache and 137 s with a filled one, to the same metrics in every digit

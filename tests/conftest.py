@@ -9,7 +9,7 @@ import flexmold_jax  # turns on x64
 
 ROOT = Path(__file__).resolve().parents[1]
 # a persistent compilation cache outside the checkout, so fresh clones on the same machine reuse it
-CACHE = flexmold_jax.enable_compilation_cache(min_compile_seconds=0.5)
+flexmold_jax.enable_compilation_cache(min_compile_seconds=0.5)
 
 
 def reference_dir() -> Path:
