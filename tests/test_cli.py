@@ -392,7 +392,7 @@ def test_simulate_fills_the_compilation_cache_unless_told_not_to(tmp_path):
             env.pop(k, None)  # the suite's own cache (conftest), inherited
         if jax_dir is not None:
             env["JAX_COMPILATION_CACHE_DIR"] = str(jax_dir)
-        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        out = tmp_path / "out"  # each run's membrane is read before the next run writes its own
         r = subprocess.run(_console() + list(flags) + ["simulate", "--out", str(out), "--edge", "0.08"],
                            capture_output=True, text=True, env=env, timeout=300)
         assert r.returncode == 0, r.stderr
