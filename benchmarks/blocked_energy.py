@@ -5,8 +5,8 @@
 For three machine meshes (the default scene's graded mesh and two others, built in this
 order in one process), times the first call (compilation included) and the fastest of
 ``--reps`` warm calls of Newton's energy evaluations, fused (``total_energy`` jitted as one
-program per mesh, what Newton used before) and in blocks (``flexmold_jax.energy.blocked``,
-what it uses now: kernels compiled once for every mesh), and checks that they agree.
+program per mesh) and in blocks (``flexmold_jax.energy.blocked``, what Newton uses: kernels
+compiled once for every mesh), and checks that they agree.
 The first mesh pays for compiling the block kernels; the later ones show what a new mesh costs.
 Writes benchmarks/results/blocked_energy.json.
 """

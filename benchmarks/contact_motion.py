@@ -1,4 +1,4 @@
-"""Does the frozen-contact model predict the machine when a board moves? (issue: inverse design)
+"""Does the frozen-contact model predict the machine when a board moves?
 
     python benchmarks/contact_motion.py [--delta 0.001]
 
@@ -11,8 +11,8 @@ by ``--delta`` m outward (x) and upward
 (y), re-deflates from scratch (the truth; cached in
 ``benchmarks/results/contact_motion_runs/``), and compares the panel region with
 the frozen-contact prediction of each model of how the stuck vertices follow
-(``DesignOptions.contact_motion`` implements the first three,
-:func:`flexmold_jax.design.mold.contact_follow`):
+(``DesignOptions.ablation.contact_motion`` implements the first three,
+:func:`flexmold_jax.design.parametrization.contact_follow`):
 
 * ``rigid``: they translate with the board;
 * ``normal``: each moves along its own pipe normal n by n.delta (no sliding on the pipe);
@@ -21,7 +21,7 @@ the frozen-contact prediction of each model of how the stuck vertices follow
   band in place of the vertical;
 * ``history``: the stuck vertices move as the derivative of the whole deflation says
   (:func:`flexmold_jax.machine.history.support_tangent`: through the contact history,
-  with its event sequence fixed), the rest re-solved (``DesignOptions.contact_motion = "history"``);
+  with its event sequence fixed), the rest re-solved (``ablation.contact_motion = "history"``);
   ``history_linear``: the membrane's own tangent, no re-solve;
 * ``rigid_slide``, ``normal_slide`` (benchmark only): as ``rigid`` / ``normal``, and the stuck
   material itself shifts with the board: the rest positions of the stuck vertices move by
@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 
 import flexmold_jax as fm
-from flexmold_jax.design.mold import contact_follow
-from flexmold_jax.machine import Support, default_scene, deflate, segment_distances
+from flexmold_jax.design.parametrization import contact_follow
+from flexmold_jax.machine import ContactConfig, Support, default_scene, deflate, segment_distances
 from flexmold_jax.machine.deflate import panel_load
 from flexmold_jax.machine.history import support_nodes, support_tangent
 from flexmold_jax.output import write_json
@@ -69,7 +69,7 @@ def main():
     ap.add_argument("--delta", type=float, default=1e-3, help="board displacement, m")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "contact_motion.json")
     args = ap.parse_args()
-    scene = default_scene()
+    scene = default_scene(contact=ContactConfig(reuse_factor=False, exact_pins=False))  # as the stored runs
     t = time.perf_counter()
     base = deflate(scene, record=True)
     t_base = time.perf_counter() - t

@@ -1,16 +1,18 @@
-"""One verification deflation of a shipped design: where its time goes, and what it counts.
+"""One verification deflation of a Table-1 design: where its time goes, and what it counts.
 
-    python benchmarks/deflation.py [--panel TP4] [--label NAME] [--compare X.npy] [--save X.npy]
+    python benchmarks/deflation.py [--panel TP4] [--design DIR] [--label NAME] [--compare X.npy] [--save X.npy]
 
-Rebuilds the scene of a shipped Table-1 design (``experiments/configs/<panel>.toml``, the
-support curves and p* stored in ``benchmarks/results/table1_default/<result>/``, the mesh's
-bands placed around those curves) and runs the machine from scratch to p*: the verification
+Rebuilds the scene of a Table-1 design (``experiments/configs/<panel>.toml``, the support
+curves and p* of ``--design``, by default the stored result ``benchmarks/results/table1/<panel>/``
+(its ``curves.csv`` and ``metrics.json``), the mesh's bands placed around those curves) and runs
+the machine from scratch to p*: the verification
 re-simulation that takes most of a design's time. Records the wall time and its phases
 (inflation, deflation; the Newton phases summed over every solve; the contact queries), and
 the counts that do not depend on the machine's load: load steps, contact events, Newton
 solves and iterations, Cholesky factorisations and chord solves. ``--compare`` gives the
 largest vertex distance to a membrane saved before (``--save``), m: a change that should not
-alter the result is checked with it (also over the panel region alone). Appends to benchmarks/results/deflation.json.
+alter the result is checked with it (also over the panel region alone). Appends to
+benchmarks/results/deflation.json (``--out``).
 """
 from __future__ import annotations
 
@@ -29,15 +31,23 @@ from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Support
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = {"TP1": "tp1_shipped_session18", "TP2": "tp2_shipped_session18",
-           "TP3": "tp3_shipped_session18", "TP4": "tp4_shipped_session18"}
+TABLE1 = ROOT / "benchmarks" / "results" / "table1"  # the current Table-1 designs, one folder per panel
+PANELS = ("TP1", "TP2", "TP3", "TP4")
 
 
-def shipped_scene(panel: str):
-    """(scene with the shipped design's supports, its p*, Pa)."""
-    d = ROOT / "benchmarks" / "results" / "table1_default" / SHIPPED[panel]
-    C = np.loadtxt(d / f"{panel}_curves.csv", delimiter=",", skiprows=1)
-    metrics = json.loads((d / f"{panel}_metrics.json").read_text())
+def design_file(folder: Path, panel: str, name: str) -> Path:
+    """``folder/name`` (what ``flexmold design`` writes), or ``folder/<panel>_<name>`` if only that exists."""
+    f = Path(folder) / name
+    alt = Path(folder) / f"{panel}_{name}"
+    return alt if not f.is_file() and alt.is_file() else f
+
+
+def table1_scene(panel: str, design: Path | None = None):
+    """(scene with the design's supports, its p*, Pa). ``design``: the design's folder
+    (default: the stored Table-1 result ``benchmarks/results/table1/<panel>/``)."""
+    d = TABLE1 / panel if design is None else Path(design)
+    C = np.loadtxt(design_file(d, panel, "curves.csv"), delimiter=",", skiprows=1)
+    metrics = json.loads(design_file(d, panel, "metrics.json").read_text())
     supports = tuple(Support(tuple(map(tuple, C[C[:, 0] == i][:, 2:5].tolist())), 0.005)
                      for i in np.unique(C[:, 0]).astype(int))
     scene = load_design_config(ROOT / "experiments" / "configs" / f"{panel.lower()}.toml").machine.scene(supports)
@@ -64,7 +74,9 @@ def _counting(module, name, counter, key):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--panel", default="TP4", choices=sorted(SHIPPED))
+    ap.add_argument("--panel", default="TP4", choices=PANELS, help="the config experiments/configs/<panel>.toml")
+    ap.add_argument("--design", type=Path, default=None,
+                    help="folder with the design's curves.csv and metrics.json (default benchmarks/results/table1/<panel>)")
     ap.add_argument("--label", default="", help="a name for this run in the JSON")
     ap.add_argument("--exact-pins", action="store_true",
                     help="contact.exact_pins on (chord steps hold newly pinned DOFs exactly; the config's setting otherwise)")
@@ -75,7 +87,7 @@ def main():
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "deflation.json")
     args = ap.parse_args()
 
-    scene, p_star = shipped_scene(args.panel)
+    scene, p_star = table1_scene(args.panel, args.design)
     if args.exact_pins:
         scene = replace(scene, contact=replace(scene.contact, exact_pins=True))
     if args.chord_contraction is not None:
@@ -89,7 +101,11 @@ def main():
     t = time.perf_counter()
     res = fm.deflate(scene, p=p_star)
     total = time.perf_counter() - t
-    record = dict(label=args.label, panel=args.panel, p_star_pa=p_star, n_vertices=int(scene.mesh.n_vertices),
+    design = TABLE1 / args.panel if args.design is None else args.design
+    design = design.resolve()
+    record = dict(label=args.label, panel=args.panel,
+                  design=str(design.relative_to(ROOT)) if design.is_relative_to(ROOT) else str(design),
+                  p_star_pa=p_star, n_vertices=int(scene.mesh.n_vertices),
                   reuse_factor=scene.contact.reuse_factor, exact_pins=scene.contact.exact_pins,
                   chord_contraction=scene.contact.chord_contraction,
                   wall_s=total, phases_s=res.timings, load_steps=len(res.steps), contact_events=len(res.events),

@@ -17,6 +17,12 @@ held at their true values (as in tests/test_design.py). Compared:
 Reported per variant: accepted steps, optimisation time, final MAE/MAX, the
 re-simulated (verification) MAE, and the roughness of the extracted curves
 (RMS second difference of the centerline nodes, mm).
+
+The reachable-target studies (this one, ``trust_region.py``, ``lift_response.py``,
+``board_identifiability.py``) vary one thing at a time against the plain frozen-contact loop:
+``plain_options`` (``PLAIN_DESIGN``, ``PLAIN_ABLATION``) and ``PLAIN_CONTACT`` switch off the recommended extras that ``DesignOptions()``
+and ``ContactConfig()`` default to (trust radius, "hybrid" contact motion, board-height search,
+carried Cholesky factors), as the stored results were made.
 """
 from __future__ import annotations
 
@@ -27,20 +33,30 @@ from pathlib import Path
 
 import numpy as np
 
-from flexmold_jax.design.mold import DesignOptions, optimize_supports
-from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
+from flexmold_jax.design import Ablations, DesignOptions, Target, optimize_supports
+from flexmold_jax.machine import ContactConfig, MembraneConfig, Support, deflate, default_scene, square_supports
 from flexmold_jax.output import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
+PLAIN_DESIGN = dict(trust_radius=None, final_trust_radius=None, h0="eq7", reuse_factor=False)
+PLAIN_ABLATION = dict(contact_motion="rigid")
+PLAIN_CONTACT = dict(reuse_factor=False, exact_pins=False)
 
-VARIANTS = {
-    "gauss-newton (curve)": dict(optimizer="gauss-newton"),
-    "smoothed descent (curve)": dict(optimizer="gradient"),
-    "smoothed descent (vertex, paper)": dict(optimizer="gradient", parametrization="vertex"),
-    "lbfgs (vertex, no smoothing)": dict(optimizer="lbfgs", parametrization="vertex", smoothing=0.0),
-    "adam (vertex, no smoothing)": dict(optimizer="adam", parametrization="vertex", smoothing=0.0),
-    "adam, lr 5e-5 (vertex, no smoothing)": dict(optimizer="adam", parametrization="vertex", smoothing=0.0,
-                                                  learning_rate=5e-5),
+
+def plain_options(**kw) -> DesignOptions:
+    """``DesignOptions`` of the plain frozen-contact loop with ``kw`` on top (``ablation``: a dict of
+    :class:`Ablations` fields, merged with ``PLAIN_ABLATION``)."""
+    ablation = Ablations(**{**PLAIN_ABLATION, **kw.pop("ablation", {})})
+    return DesignOptions(**{**PLAIN_DESIGN, **kw, "ablation": ablation})
+
+VARIANTS = {  # DesignOptions fields; "ablation": Ablations fields
+    "gauss-newton (curve)": dict(ablation=dict(optimizer="gauss-newton")),
+    "smoothed descent (curve)": dict(ablation=dict(optimizer="gradient")),
+    "smoothed descent (vertex, paper)": dict(ablation=dict(optimizer="gradient", parametrization="vertex")),
+    "lbfgs (vertex, no smoothing)": dict(ablation=dict(optimizer="lbfgs", parametrization="vertex"), smoothing=0.0),
+    "adam (vertex, no smoothing)": dict(ablation=dict(optimizer="adam", parametrization="vertex"), smoothing=0.0),
+    "adam, lr 5e-5 (vertex, no smoothing)": dict(ablation=dict(optimizer="adam", parametrization="vertex",
+                                                               learning_rate=5e-5), smoothing=0.0),
 }
 
 
@@ -48,7 +64,7 @@ def reachable_scene(edge=0.015, band_edge=None):
     """The scene of the reachable problem (as in tests/test_design.py): boards 15 mm short of the
     corners. ``band_edge``: mesh edge across the boards, m (None: no bands, as in the tests)."""
     return default_scene(membrane=MembraneConfig(edge=edge, coarse_edge=0.03, fine_half_size=0.16, band_edge=band_edge),
-                         supports=square_supports(corner_gap=0.015))
+                         supports=square_supports(corner_gap=0.015), contact=ContactConfig(**PLAIN_CONTACT))
 
 
 def shifted(scene, shifts):
@@ -87,7 +103,7 @@ def main():
     truth_scene, start, target = reachable_problem()
     rows = []
     for name, kw in VARIANTS.items():
-        opts = DesignOptions(max_steps=args.steps, rounds=1, verify=True, optimize_pressure=False, icp=False,
+        opts = plain_options(max_steps=args.steps, rounds=1, verify=True, optimize_pressure=False, icp=False,
                              rel_tol=1e-6, **kw)
         t = time.perf_counter()
         d = optimize_supports(start, target, opts)

@@ -1,17 +1,16 @@
-"""Can a design's boards be cut from flat MDF? Re-simulate it with each board flattened (issue: inverse design)
+"""Can a design's boards be cut from flat MDF? Re-simulate it with each board flattened.
 
     python benchmarks/flat_boards.py [--config experiments/configs/tp2.toml]
-        [--design benchmarks/results/table1_default/tp2_trust_2mm_then_1mm_bands_25mm]
+        [--design benchmarks/results/table1/TP2] [--out benchmarks/results/flat_boards_tp2.json]
 
 The machine's boards are flat CNC-cut MDF (paper Sec. 6.1), so each centerline must lie in a
 plane; the design loop's default directions (``curve_directions = "plane"``) do not keep it
-there. This benchmark takes a design's extracted curves (``<panel>_curves.csv`` and
-``<panel>_metrics.json`` in ``--design``), projects each board onto its best-fit plane (a
+there. This benchmark takes a design's extracted curves (``curves.csv`` and ``metrics.json`` in
+``--design``, as ``flexmold design`` writes them), projects each board onto its best-fit plane (a
 corner node two boards share onto both planes), re-simulates both the design as extracted
 and the flattened one from scratch at the design's p* on the config's mesh, re-fits the pose
-by ICP as the verification does, and writes Table-1 MAE / MAX for both to
-``flat_boards.json`` in ``--design``. A third case, ``rebanded``, re-simulates the design as
-extracted on a mesh whose fine bands are placed around the extracted boards (the design's mesh
+by ICP as the verification does, and writes Table-1 MAE / MAX for both to ``--out``. A third
+case, ``rebanded``, re-simulates the design as extracted on a mesh whose fine bands are placed around the extracted boards (the design's mesh
 has them around the initial boards, which the extracted ones may have left): the check that the
 verification does not depend on where the bands lie.
 """
@@ -20,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -27,12 +27,17 @@ import numpy as np
 
 from flexmold_jax.design.icp import icp_pose
 from flexmold_jax.design.metrics import table1_metrics
-from flexmold_jax.design.mold import _supports, initial_design, plane_fit
+from flexmold_jax.design.parametrization import plane_fit
+from flexmold_jax.design.pipeline import initial_design
+from flexmold_jax.design.pressure import Target
+from flexmold_jax.design.search import with_curves
 from flexmold_jax.experiment import load_design_config
-from flexmold_jax.machine import Target, deflate
+from flexmold_jax.machine import deflate
 from flexmold_jax.output import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from deflation import design_file  # noqa: E402
 
 
 def flattened(curves):
@@ -54,41 +59,43 @@ def flattened(curves):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", type=Path, default=ROOT / "experiments" / "configs" / "tp2.toml")
-    ap.add_argument("--design", type=Path,
-                    default=ROOT / "benchmarks" / "results" / "table1_default" / "tp2_trust_2mm_then_1mm_bands_25mm")
+    ap.add_argument("--design", type=Path, default=ROOT / "benchmarks" / "results" / "table1" / "TP2",
+                    help="folder with the design's curves.csv and metrics.json (default: the stored TP2 result)")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "flat_boards_tp2.json")
     args = ap.parse_args()
     cfg = load_design_config(args.config)
     name = cfg.panel.name
     panel = cfg.panel.load()
     scene0 = initial_design(panel, cfg.scene(), cfg.design)[0]  # the mesh the design ran on
-    metrics = json.loads((args.design / f"{name}_metrics.json").read_text())
-    table = np.genfromtxt(args.design / f"{name}_curves.csv", delimiter=",", names=True)
+    metrics = json.loads(design_file(args.design, name, "metrics.json").read_text())
+    table = np.genfromtxt(design_file(args.design, name, "curves.csv"), delimiter=",", names=True)
     curves = [np.stack([table["x_m"], table["y_m"], table["z_m"]], 1)[table["curve"] == i]
               for i in range(len(scene0.supports))]
     flat, off = flattened(curves)
     R, t = np.asarray(metrics["pose"]["R"]), np.asarray(metrics["pose"]["t_m"])
     target = Target.from_panel(panel, R, t, samples=cfg.design.target_samples)
     bbox = np.ptp(target.points, axis=0)
-    out = dict(config=str(args.config.relative_to(ROOT)), design=str(args.design.relative_to(ROOT)),
+    rel = lambda q: str(q.resolve().relative_to(ROOT)) if q.resolve().is_relative_to(ROOT) else str(q)
+    out = dict(config=rel(args.config), design=rel(args.design),
                p_star_pa=metrics["p_star_pa"], reported_verification_mae_mm=metrics["verification"]["mae_mm"],
                off_plane_mm=[1e3 * d for d in off],
                flattening_moves_mm=[1e3 * float(np.linalg.norm(f - c, axis=1).max()) for f, c in zip(flat, curves)])
-    designed = _supports(curves, scene0.supports[0].radius)
+    designed = with_curves(scene0, curves).supports
     rebanded = dataclasses.replace(scene0, membrane=scene0.membrane.with_bands(designed))
     out["outside_bands"] = list(scene0.membrane.outside_bands(designed, scene0.contact_radius(0)))
     for label, base, cs in (("as_designed", scene0, curves), ("flattened", scene0, flat),
                             ("rebanded", rebanded, curves)):
         t0 = time.perf_counter()
-        scene = dataclasses.replace(base, supports=_supports(cs, scene0.supports[0].radius))
+        scene = with_curves(base, cs)
         ver = deflate(scene, p=metrics["p_star_pa"])
         F = scene.mesh.F
-        fit = icp_pose(ver.x, F, target.points, R, t, target.weights, dofs=cfg.design.icp_dofs)
+        fit = icp_pose(ver.x, F, target.points, R, t, target.weights, dofs=cfg.design.ablation.icp_dofs)
         m = table1_metrics(ver.x, F, target.with_pose(fit.R, fit.t).posed, bbox=bbox)
         out[label] = dict(mae_mm=m["mae_mm"], max_mm=m["max_mm"], n_vertices=scene.mesh.n_vertices,
                           seconds=time.perf_counter() - t0)
         print(f"{label}: MAE {m['mae_mm']:.3f} mm, MAX {m['max_mm']:.2f} mm", flush=True)
-    write_json(args.design / "flat_boards.json", out)
-    print(f"wrote {args.design / 'flat_boards.json'}")
+    write_json(args.out, out)
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -26,10 +26,11 @@ import numpy as np
 import sparsax
 
 import flexmold_jax as fm
-from flexmold_jax.energy.api import _flat, shell_params, topology
+from flexmold_jax.energy.api import flat_positions, shell_params, topology
+from flexmold_jax.energy.blocked import energy_and_gradient_blocked, energy_blocked
 from flexmold_jax.energy.shell import terms_for
 from flexmold_jax.output import write_json
-from flexmold_jax.solve.newton import _energy, _Problem, _system_hessian, _value_and_grad, NewtonOptions
+from flexmold_jax.solve.newton import NewtonOptions, NewtonProblem, system_hessian
 from timing import timed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,12 +47,12 @@ def bench_sheet(n_side: int) -> dict:
     pinned = mesh.boundary_vertex
     params = shell_params(mesh, mat, p, g)
     terms = terms_for(params.material, p, g)
-    prob = _Problem(mesh, terms, np.repeat(pinned, 3), NewtonOptions(), params.V_rest)
+    prob = NewtonProblem(mesh, terms, np.repeat(pinned, 3), NewtonOptions(), params.V_rest)
     # a representative state: the equilibrium itself (solve first; includes compilation)
     t0 = time.perf_counter()
     sol = fm.solve_equilibrium(mesh, mat, mesh.V_rest, pinned, p, g)
     first = time.perf_counter() - t0
-    x = _flat(mesh, sol.x)
+    x = flat_positions(mesh, sol.x)
     topo = topology(mesh)
     n_free, n_sys = prob.free.size, prob.sys.free.size  # Newton factors the Dirichlet system (n_sys DOFs)
     b = jnp.ones(n_sys)
@@ -60,10 +61,10 @@ def bench_sheet(n_side: int) -> dict:
     tok = factor()
     res = dict(
         n_vertices=mesh.n_vertices, n_free_dof=int(n_free), n_system_dof=int(n_sys), hessian_nnz_free=int(prob.sys.sel.size),
-        energy_s=_median_time(lambda: _energy(x, params, topo, terms, prob.rest)),
-        energy_and_gradient_s=_median_time(lambda: _value_and_grad(x, params, topo, terms, prob.rest)),
-        hessian_assembly_s=_median_time(lambda: _system_hessian(x, params, topo, prob.src, prob.dst, terms,
-                                                                False, prob.sys.sel.size, prob.rest)),
+        energy_s=_median_time(lambda: energy_blocked(x, params, topo, terms, prob.rest)),
+        energy_and_gradient_s=_median_time(lambda: energy_and_gradient_blocked(x, params, topo, terms, prob.rest)),
+        hessian_assembly_s=_median_time(lambda: system_hessian(x, params, topo, prob.src, prob.dst, terms,
+                                                               False, prob.sys.sel.size, prob.rest)),
         factorization_s=_median_time(factor),
         back_substitution_s=_median_time(lambda: sparsax.solve_factor(tok, b)),
     )

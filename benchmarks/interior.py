@@ -5,7 +5,7 @@
 
 Deflates the default scene at its default resolution, or with ``--run`` and
 ``--coarse`` at another one (specs as in ``benchmarks/resolution.py``, whose
-cache the runs share), or with ``--panel`` the verification deflation of a shipped
+cache the runs share), or with ``--panel`` the verification deflation of a stored Table-1
 design (its boards and p*, as in ``benchmarks/deflation.py``), closes the contact ring, and re-solves
 with the same pinned set in two ways, the full membrane
 (:func:`flexmold_jax.solve_equilibrium`) and the interior sub-problem
@@ -47,15 +47,15 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--run", help="another mesh: EDGE[:BAND] as in resolution.py (default: the default scene)")
     ap.add_argument("--coarse", type=float, default=0.03, help="with --run: edge length toward the clamp, m")
-    ap.add_argument("--panel", help="a shipped design's verification state instead (TP1-TP4)")
+    ap.add_argument("--panel", help="a stored Table-1 design's verification state instead (TP1-TP4, benchmarks/results/table1/<panel>)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "interior.json")
     args = ap.parse_args()
 
     cache = ROOT / "benchmarks" / "results" / "resolution_runs"
     if args.panel is not None:
-        from deflation import shipped_scene
+        from deflation import table1_scene
 
-        scene, p_star = shipped_scene(args.panel)
+        scene, p_star = table1_scene(args.panel)
         scene = dataclasses.replace(scene, pressure=p_star)
         t = time.perf_counter()
         res = fm.deflate(scene)

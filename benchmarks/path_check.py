@@ -7,7 +7,7 @@ The design's best round (its curves and p*, from the checkpoint ``design_mold`` 
 re-simulated from scratch twice on the design's own mesh (the config's membrane with bands
 around the Weingarten supports, as ``design_mold`` builds it): with the path test (the
 default) and without it (``path_spacing = None``: only the end points of each load step are
-tested, as before session 9). Each result is posed by ICP from the design's pose and scored
+tested). Each result is posed by ICP from the design's pose and scored
 with the Table-1 metrics; the JSON holds both, the contact counts per board, the largest
 vertex distance between the two membranes, and the times.
 """
@@ -22,9 +22,12 @@ import numpy as np
 
 from flexmold_jax.design.icp import icp_pose
 from flexmold_jax.design.metrics import table1_metrics
-from flexmold_jax.design.mold import _load_checkpoint, _supports, initial_design
+from flexmold_jax.design.checkpoint import load_checkpoint
+from flexmold_jax.design.pipeline import initial_design
+from flexmold_jax.design.pressure import Target
+from flexmold_jax.design.search import with_curves
 from flexmold_jax.experiment import load_design_config
-from flexmold_jax.machine import Target, deflate
+from flexmold_jax.machine import deflate
 from flexmold_jax.output import write_json
 
 
@@ -35,14 +38,14 @@ def main():
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     cfg = load_design_config(args.config)
-    saved = _load_checkpoint(args.checkpoint)
+    saved = load_checkpoint(args.checkpoint)
     if saved is None or "best" not in saved["meta"]:
         raise SystemExit(f"{args.checkpoint}: no checkpoint with a verified round")
     best = saved["meta"]["best"]
     panel = cfg.panel.load()
     scene0, init, _, _ = initial_design(panel, cfg.scene(), cfg.design)
     curves = [saved[f"best_curve_{i}"] for i in range(saved["meta"]["n_curves"])]
-    scene = dataclasses.replace(scene0, supports=_supports(curves, scene0.supports[0].radius))
+    scene = with_curves(scene0, curves)
     target = Target.from_panel(panel, np.asarray(best["R"]), np.asarray(best["t"]), samples=cfg.design.target_samples)
     bbox = np.ptp(target.points, axis=0)
     out, states = dict(config=str(args.config), checkpoint=str(args.checkpoint), round=best["round"],
@@ -53,7 +56,7 @@ def main():
         t = time.perf_counter()
         ver = deflate(sc, p=best["p"])
         seconds = time.perf_counter() - t
-        res = icp_pose(ver.x, sc.mesh.F, target.points, target.R, target.t, target.weights, dofs=cfg.design.icp_dofs)
+        res = icp_pose(ver.x, sc.mesh.F, target.points, target.R, target.t, target.weights, dofs=cfg.design.ablation.icp_dofs)
         m = table1_metrics(ver.x, sc.mesh.F, target.with_pose(res.R, res.t).posed, bbox=bbox)
         states[name] = ver.x
         out["runs"][name] = dict(path_spacing_m=spacing, seconds=seconds, load_steps=len(ver.steps),

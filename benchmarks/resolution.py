@@ -1,4 +1,4 @@
-"""Run time against error for the default machine scene (issue: choose the default resolution).
+"""Run time against error for the default machine scene: the study that chose the default resolution.
 
     python benchmarks/resolution.py [--runs EDGE[:BAND[:STEP[:PEN[:PROJ[:PATTERN]]]]] ...] [--reference SPEC]
                                     [--coarse 0.03] [--corner-gap 0]
@@ -34,6 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RUNS = ["0.02:-", "0.01:-", "0.02:0.003", "0.02:0.002", "0.02:0.0015", "0.015:0.002", "0.01:0.002",
                 "0.02:0.002::0.0015", "0.02:0.002::0.0015:radial", "0.02:0.002::0.0001"]
 REFERENCE = "0.01:0.0015"
+# The study's deflations factor the Hessian at every Newton iteration (no carried factor), as the
+# stored resolution.json was made: its times compare meshes, not solver options.
+STUDY_CONTACT = dict(reuse_factor=False, exact_pins=False)
 
 
 def parse(spec: str, coarse: float):
@@ -52,7 +55,7 @@ def run(spec: str, coarse: float, cache: Path, corner_gap: float = 0.0):
                           membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
                                                   pattern=c["pattern"]),
                           schedule=Schedule(step=c["step"], max_penetration=c["max_penetration"]),
-                          contact=ContactConfig(projection=c["projection"]))
+                          contact=ContactConfig(projection=c["projection"], **STUDY_CONTACT))
     band = "none" if c["band_edge"] is None else f"{c['band_edge']:g}w{scene.membrane.band_half_width:g}"
     path = cache / (f"run_{c['edge']:g}_{band}_{c['step']:g}_{c['max_penetration']:g}_"
                     f"{c['projection']}{'' if c['pattern'] == 'alternating' else '_' + c['pattern']}"

@@ -7,8 +7,9 @@
 The reachable problem of tests/test_design.py: the default scene on its coarse CI mesh (20 mm,
 no bands), boards 15 mm short of the corners; the target is the machine's own membrane, moved
 by a known pose; the design starts from boards lifted or lowered by up to 0.8 mm, pose and
-pressure held. Gauss-Newton, 6 steps per round. Variants: no trust radius (2 rounds, the
-default) and trust radii of 0.5, 1 and 2 mm over 4 or 8 rounds. Each round ends with a
+pressure held. Gauss-Newton, 6 steps per round, "rigid" contact motion, no carried factors
+(``plain_options`` of ``design_ablation.py``). Variants: no trust radius (2 rounds) and trust
+radii of 0.5, 1 and 2 mm over 4 or 8 rounds. Each round ends with a
 re-simulation from scratch; a round that verifies worse than the best so far is discarded
 and the next restarts from the best with half the discarded round's largest node move as its
 radius (``DesignOptions.trust_radius``).
@@ -36,12 +37,12 @@ import numpy as np
 
 from flexmold_jax.design.curves import arc_parameter
 from flexmold_jax.design.icp import rotation_exp
-from flexmold_jax.design.mold import DesignOptions, optimize_supports
+from flexmold_jax.design import optimize_supports
 from flexmold_jax.output import write_json
-from design_ablation import reachable_problem
+from design_ablation import plain_options, reachable_problem
 
 ROOT = Path(__file__).resolve().parents[1]
-GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
+GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, ablation=dict(optimizer="gauss-newton"))
 VARIANTS = {
     "none, 2 rounds": dict(rounds=2),
     "1 mm, 4 rounds": dict(rounds=4, trust_radius=1e-3),
@@ -67,12 +68,14 @@ def main():
     pose = (rotation_exp((0.01, 0.0, -0.006)), np.array([0.0, 0.0015, 0.0]))  # as in tests/test_design.py
     scene, start, target = reachable_problem(edge=0.02, pose=pose, band_edge=args.band_edge)
     if args.reuse_factor:
-        start = dataclasses.replace(start, contact=dataclasses.replace(start.contact, reuse_factor=True))
+        # a carried factor without exact pins, kept while a chord step quarters the residual (the stored run's)
+        start = dataclasses.replace(start, contact=dataclasses.replace(start.contact, reuse_factor=True,
+                                                                       chord_contraction=0.25))
     rows = {}
     for name in args.variants:
         kw = {**VARIANTS, **EXTRA}[name]
         t0 = time.perf_counter()
-        d = optimize_supports(start, target, DesignOptions(verify=True, max_restarts=None, **GN, **kw))
+        d = optimize_supports(start, target, plain_options(verify=True, max_restarts=None, **GN, **kw))
         drift = [float(np.linalg.norm(c - arc_parameter(s.array, c)[1], axis=1).max() * 1e3)
                  for c, s in zip(d.curves, scene.supports)]
         rows[name] = dict(options=kw, seconds=time.perf_counter() - t0, chosen_round=d.chosen_round,

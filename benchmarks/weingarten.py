@@ -1,4 +1,4 @@
-"""Weingarten-fit benchmark: the default solver on every library panel, jaxopt and the ablations on TP1-TP4.
+"""Weingarten-fit benchmark: the default solver on every library panel, and the ablations on TP1-TP4.
 
     python benchmarks/weingarten.py [--panels TP1 ...] [--compare TP1 ...] [--repeats 3] [--out FILE]
 
@@ -6,14 +6,13 @@ Per panel: compile time (first call; the executable is shared by all panels
 with the same options and shapes, so later panels report 0), run time after
 compile (median of ``--repeats``), LM iterations, status, relation residual
 (RMS / max, relative to |p|), distance to the target (RMS / max, mm), lambda,
-mu, active bounds. On the ``--compare`` panels: jaxopt.LevenbergMarquardt on
-the same objective for the same number of iterations, the paper's auxiliary
-kbar formulation, and the ablations relation="linear" and relation="none".
+mu, active bounds. On the ``--compare`` panels: the paper's auxiliary kbar
+formulation, and the ablations relation="linear" and relation="none".
 Results go to JSON (default benchmarks/results/weingarten.json).
 
 OPENBLAS_NUM_THREADS defaults to 1 here (set before numpy loads): on a loaded
-2-core machine scipy's OpenBLAS threads, which JAX's LAPACK calls use (jaxopt's
-Cholesky), stall for ~0.1 s per call. Our solver avoids LAPACK in its loop.
+2-core machine scipy's OpenBLAS threads, which JAX's LAPACK calls use, stall for
+~0.1 s per call. Our solver avoids LAPACK in its loop.
 """
 from __future__ import annotations
 
@@ -77,7 +76,6 @@ def main():
         base = rows.get(name) or bench(name, default, args.repeats)
         variants = {
             "lm": None,
-            "jaxopt": dataclasses.replace(default, solver="jaxopt", max_iter=max(base["iterations"], 1)),
             "aux": dataclasses.replace(default, formulation="aux"),
             "linear": dataclasses.replace(default, relation="linear"),
             "none": dataclasses.replace(default, relation="none"),

@@ -1,14 +1,17 @@
 """Reproduce the paper's Table 1 (accuracy of the four test panels TP1..TP4).
 
-    python experiments/reproduce_table1.py [--out out/table1] [--panels TP1 TP2 TP3 TP4] [--max-steps N]
-                                           [--design KEY=VALUE ...]
-    python experiments/reproduce_table1.py --from-results out/table1     # only rebuild the tables
+    python experiments/reproduce_table1.py [--panels TP1 TP2 TP3 TP4] [--out benchmarks/results/table1]
+                                           [--max-steps N] [--design KEY=VALUE ...]
+    python experiments/reproduce_table1.py --from-results benchmarks/results/table1   # only rebuild the tables
 
-Designs each panel with ``experiments/configs/tp<i>.toml`` into OUT/<panel>/ (or, with
-``--from-results DIR``, reads DIR/<panel>/metrics.json written earlier by ``flexmold design``)
-and writes OUT/table1.md and OUT/table1.json with our optimised and verified (re-simulated)
-errors beside the paper's numbers: the upper part of Table 1 ("simulated", the paper's
-optimisation results) and the lower part ("scanned" membranes).
+Designs each panel with ``experiments/configs/tp<i>.toml`` into OUT/<panel>/ (what ``flexmold
+design`` writes: metrics.json, curves.csv/.dxf, VTU/PLY, machine.json, figures; the repository
+keeps metrics.json and curves.csv of each), or, with ``--from-results DIR``, reads the
+DIR/<panel>/metrics.json written before. Then writes OUT/table1.md and OUT/table1.json over every
+panel found in OUT (or DIR), so designing one panel updates its row and keeps the others: our
+optimised and verified (re-simulated) errors beside the paper's numbers, the upper part of
+Table 1 ("simulated", the paper's optimisation results) and the lower part ("scanned" membranes).
+The default OUT is ``benchmarks/results/table1``, where the current results are stored.
 
 Axes: the paper's z is the vertical, ours is y; so paper x = our x, paper y = our z, paper
 z = our y. Percentages: the paper's caption divides x/y-MAPE by the bounding-box side, but
@@ -23,6 +26,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "table1"
 PANELS = ("TP1", "TP2", "TP3", "TP4")
 COLUMNS = ("total", "x", "y", "z")  # paper axes
 
@@ -68,6 +73,12 @@ def read_metrics(folder: Path) -> dict:
             if "optimized" in data:
                 return data
     raise FileNotFoundError(f"no metrics.json with an 'optimized' block in {folder}")
+
+
+def present(results: Path) -> list:
+    """The panels of PANELS that have a results folder with a metrics.json in ``results``."""
+    return [p for p in PANELS if any((results / n / f).is_file() for n in (p, p.lower())
+                                     for f in ("metrics.json", "run.json"))]
 
 
 def _find(results: Path, panel: str) -> Path:
@@ -145,19 +156,23 @@ def design_overrides(items, design) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog="example:\n  python experiments/reproduce_table1.py --out out/table1 --max-steps 20")
-    ap.add_argument("--out", type=Path, default=Path("out/table1"), help="output folder (default out/table1)")
+                                 epilog="example:\n  python experiments/reproduce_table1.py --panels TP1 --out out/table1")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="output folder (default benchmarks/results/table1; with --from-results: DIR)")
     ap.add_argument("--from-results", type=Path, metavar="DIR", help="read DIR/<panel>/metrics.json instead of designing")
-    ap.add_argument("--panels", nargs="+", default=list(PANELS), choices=PANELS)
+    ap.add_argument("--panels", nargs="+", default=None, choices=PANELS,
+                    help="panels to design (default: all four; with --from-results: those found in DIR)")
     ap.add_argument("--configs", type=Path, default=HERE / "configs", help="folder of tp<i>.toml")
     ap.add_argument("--max-steps", type=int, help="override design.max_steps")
     ap.add_argument("--design", action="append", default=[], metavar="KEY=VALUE",
                     help="override a DesignOptions field for every panel (VALUE in TOML syntax; a bare word is a "
-                         "string), e.g. --design trust_radius=0.001 --design contact_motion=hybrid")
+                         "string), e.g. --design rounds=1 --design trust_radius=0.002")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-compile-cache", action="store_true",
                     help="do not use JAX's persistent compilation cache (flexmold_jax/compilation_cache.py)")
     args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = args.from_results if args.from_results is not None else DEFAULT_OUT
     if args.from_results is None and not args.no_compile_cache:
         from flexmold_jax import enable_compilation_cache
         enable_compilation_cache(keep_existing=True)
@@ -172,7 +187,7 @@ def main(argv=None) -> int:
 
             from flexmold_jax.experiment import load_design_config, run_design
             results = args.out
-            for panel in args.panels:
+            for panel in args.panels or PANELS:
                 cfg = load_design_config(args.configs / f"{panel.lower()}.toml")
                 overrides = design_overrides(args.design, cfg.design)
                 if args.max_steps is not None:
@@ -181,12 +196,17 @@ def main(argv=None) -> int:
                 print(f"designing {panel} -> {results / panel}", flush=True)
                 s = run_design(cfg, results / panel, figures=not args.no_figures)
                 print(f"{panel}: p* = {s['p_star_pa']:.1f} Pa, {s['steps']} steps, {s['seconds']:.0f} s", flush=True)
-        rows = build(results, args.panels)
+        panels = (args.panels or present(results)) if args.from_results is not None else present(results)
+        if not panels:
+            raise FileNotFoundError(f"no <panel>/metrics.json in {results}")
+        rows = build(results, panels)
     except (ConfigError, ValueError, OSError) as err:
         print(f"reproduce_table1: error: {err}", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    write_json(args.out / "table1.json", dict(panels=rows, results=str(results), paper=PAPER,
+    where = Path(results).resolve()
+    where = where.relative_to(ROOT) if where.is_relative_to(ROOT) else where
+    write_json(args.out / "table1.json", dict(panels=rows, results=str(where), paper=PAPER,
                                               axes="paper (x, y, z) = ours (x, z, y); z / y vertical",
                                               percent="error / spatial diagonal of the panel bounding box"))
     md = markdown(rows)

@@ -10,6 +10,12 @@ global switch on import; JAX's persistent compilation cache is opt-in
 (:func:`enable_compilation_cache`, which the ``flexmold`` command turns on).
 
 Units are SI (m, Pa, N, kg), y is up, positions flatten as [x0, y0, z0, x1, ...].
+
+The quickstart (README)::
+
+    import flexmold_jax as fm
+    design = fm.design_mold(fm.panels.get("TP1"), fm.default_scene())  # the recommended settings
+    fm.write_design(design, "out/tp1")
 """
 import jax as _jax
 
@@ -17,16 +23,23 @@ _jax.config.update("jax_enable_x64", True)
 
 from . import geometry, panels  # noqa: E402
 from .compilation_cache import enable_compilation_cache  # noqa: E402
-from .design import DesignOptions, MoldDesign, design_mold, initial_supports, weingarten_fit  # noqa: E402
+from .config import ConfigError, load_scene  # noqa: E402
+from .design import (Ablations, DesignOptions, DesignResult, PressureResult, Target, design_mold,  # noqa: E402
+                     initial_supports, optimal_pressure, optimize_supports, weingarten_fit, WeingartenOptions)
+from .output import write_design  # noqa: E402
 from .energy import energy_gradient, energy_hessian, energy_parts  # noqa: E402
 from .geometry import BSplineCurve, BSplineSurface, load_panel  # noqa: E402
-from .machine import MachineScene, Sensor, Target, deflate, load_scene, optimal_pressure  # noqa: E402
+from .machine import (ContactConfig, DeflationResult, MachineScene, MaterialConfig, MembraneConfig,  # noqa: E402
+                      Schedule, Sensor, Support, deflate, default_scene, square_supports)
 from .material import Material  # noqa: E402
 from .mesh import Mesh, MeshError, rectangle, rectangle_by_edge  # noqa: E402
 from .solve import EquilibriumError, Solution, Status, solve_equilibrium  # noqa: E402
 
 __version__ = "0.1.0"
-__all__ = ["geometry", "panels", "DesignOptions", "MoldDesign", "design_mold", "initial_supports", "weingarten_fit", "BSplineCurve", "BSplineSurface", "load_panel", "MachineScene", "Sensor",
-           "Target", "deflate", "load_scene", "optimal_pressure", "Material", "Mesh", "MeshError", "rectangle", "rectangle_by_edge", "energy_parts",
-           "energy_gradient", "energy_hessian", "solve_equilibrium", "Solution", "Status",
-           "EquilibriumError", "enable_compilation_cache"]
+__all__ = ["geometry", "panels", "enable_compilation_cache", "ConfigError", "load_scene", "Ablations",
+           "DesignOptions", "DesignResult", "PressureResult", "Target", "design_mold", "initial_supports",
+           "optimal_pressure", "optimize_supports", "weingarten_fit", "WeingartenOptions", "write_design",
+           "energy_gradient", "energy_hessian", "energy_parts", "BSplineCurve", "BSplineSurface", "load_panel",
+           "ContactConfig", "DeflationResult", "MachineScene", "MaterialConfig", "MembraneConfig", "Schedule",
+           "Sensor", "Support", "deflate", "default_scene", "square_supports", "Material", "Mesh", "MeshError",
+           "rectangle", "rectangle_by_edge", "EquilibriumError", "Solution", "Status", "solve_equilibrium"]

@@ -8,7 +8,7 @@
 
 ``simulate`` without CONFIG runs the default example: the paper's 660 x 880 mm
 silicone membrane, clamped at its edge, under uniform suction, solved to
-equilibrium; with a machine-scene TOML (:func:`flexmold_jax.machine.load_scene`)
+equilibrium; with a machine-scene TOML (:func:`flexmold_jax.config.load_scene`)
 it runs the machine (inflate, deflate onto the supports). ``design`` and
 ``facade`` read experiment configs (:mod:`flexmold_jax.experiment`). User
 mistakes (missing or unreadable config, unknown key, bad value, unknown panel,
@@ -87,9 +87,10 @@ def _simulate_default(args) -> int:
 def _simulate_scene(args) -> int:
     import dataclasses
 
-    from .config import ConfigError, read_toml
+    from .config import ConfigError, load_scene, read_toml
     from .experiment import config_kind
-    from .machine import deflate, height_at, load_scene, write_deflation
+    from .machine import deflate, height_at
+    from .output import write_deflation
     from .output import write_json
 
     path = Path(args.config)
@@ -154,14 +155,11 @@ def _metric_line(summary) -> str:
 
 
 def _design(args) -> int:
-    from .experiment import load_design_config, resume_supported, run_design
+    from .experiment import load_design_config, run_design
 
     cfg = _with_max_steps(load_design_config(args.config), args.max_steps)
     out = Path(args.out or cfg.out.dir or Path("out") / Path(args.config).stem)
     if args.resume:
-        if not resume_supported():
-            raise UsageError("--resume is not supported by this version of design_mold (no checkpoint=/resume= "
-                             "parameters)")
         ck = out / "checkpoint.npz"
         print(f"resuming from {ck}" if ck.is_file() else f"no checkpoint at {ck}: starting from scratch")
     panel = cfg.panel.load()  # an unreadable panel file is a user error before anything runs

@@ -6,7 +6,7 @@ machine that is 22-28 s of a TP1 design. A compiled program depends only on the 
 its argument shapes, so a later run on the same machine mesh can load it from disk. It loads
 the same executable, so the results are bit-identical: TP1 with one design round took 168 s
 with an empty cache and 137 s with a filled one, to the same metrics in every digit
-(docs/results.md, session 19).
+(docs/results.md).
 
 Importing ``flexmold_jax`` does not turn the cache on, because a library should not set up a
 process-wide cache. The ``flexmold`` command (``simulate``, ``design``, ``facade``),

@@ -1,4 +1,4 @@
-"""Typed configuration: TOML files (``tomllib``) read into frozen dataclasses.
+"""Typed configuration: TOML files (``tomllib``) read into frozen dataclasses, and machine scenes from TOML.
 
 :func:`from_dict` walks a dataclass's type hints: nested dataclasses are tables,
 ``tuple[...]``/``list[...]`` are arrays, ``Literal[...]`` restricts strings.
@@ -14,7 +14,9 @@ import types
 import typing
 from pathlib import Path
 
-__all__ = ["ConfigError", "from_dict", "load_toml", "read_toml"]
+from .machine.scene import MachineScene, square_supports
+
+__all__ = ["ConfigError", "from_dict", "load_toml", "read_toml", "load_scene"]
 
 
 class ConfigError(ValueError):
@@ -68,7 +70,9 @@ def _convert(tp, value, where):
                 return _convert(arg, value, where)
             except ConfigError as err:
                 errors.append(str(err))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"{where}: no matching type for {value!r}")
+        if len(errors) == 1:
+            raise ConfigError(errors[0])
+        raise ConfigError(f"{where}: {value!r} matches none of: " + "; ".join(e.split(": ", 1)[-1] for e in errors))
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value, where)
     if origin is typing.Literal:
@@ -101,3 +105,24 @@ def _convert(tp, value, where):
     if tp is typing.Any:
         return value
     raise ConfigError(f"{where}: unsupported config type {tp}")
+
+
+def load_scene(path) -> MachineScene:
+    """Read a :class:`~flexmold_jax.machine.MachineScene` from TOML (unknown keys and bad values are errors).
+
+    Supports are given as ``[[supports]]`` tables with ``points = [[x, y, z], ...]``
+    and optional ``radius``; or leave ``supports`` out and give ``[square]`` with
+    the keywords of :func:`~flexmold_jax.machine.square_supports`.
+    """
+    path = Path(path)
+    data = read_toml(path)
+    square = data.pop("square", None)
+    if square is not None:
+        if "supports" in data:
+            raise ConfigError(f"{path.name}: give either [square] or [[supports]], not both")
+        try:
+            data["supports"] = [dict(points=[list(p) for p in s.points], radius=s.radius)
+                                for s in square_supports(**square)]
+        except TypeError as err:
+            raise ConfigError(f"{path.name}.square: {err}") from None
+    return from_dict(MachineScene, data, where=path.name)

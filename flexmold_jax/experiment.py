@@ -13,9 +13,10 @@ A *design* config names one target panel, the machine and the design options::
     coarse_edge = 0.03
     [machine.material]      # E, nu, h, rho;  also [machine.schedule], [machine.contact]
 
-    [design]                # DesignOptions fields (max_steps, smoothing, icp, h0, p_bounds, ...)
-    max_steps = 40
+    [design]                # DesignOptions fields; left out: the recommended settings
+    rounds = 5
     [design.weingarten]     # WeingartenOptions fields
+    [design.ablation]       # Ablations fields (variants kept for ablations)
 
     [out]
     dir = "out/tp1"         # default output folder (--out overrides)
@@ -32,32 +33,30 @@ path, e.g. ``tp1.toml.design.smoothing: smoothing and curve_smoothing must be >=
 from __future__ import annotations
 
 import dataclasses
-import inspect
+import math
 import os
 import platform
 import time
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+
+import numpy as np
 
 from .config import ConfigError, from_dict, read_toml
+from .design import DesignOptions, design_mold
+from .geometry import panels
+from .geometry.io import load_panel
 from .machine.scene import ContactConfig, MachineScene, MaterialConfig, MembraneConfig, Schedule, square_supports
+from .output import write_design, write_json
 
 __all__ = ["PanelConfig", "MachineConfig", "OutConfig", "DesignConfig", "FacadeConfig", "load_design_config",
-           "load_facade_config", "config_kind", "design_options_from_dict", "resume_supported", "run_design",
+           "load_facade_config", "config_kind", "design_options_from_dict", "run_design",
            "design_panel_task", "run_facade", "summarize_design", "facade_markdown", "facade_panel_names"]
 
 
 def facade_panel_names() -> tuple[str, ...]:
     """The nine facade panels P1..P9 of the library."""
-    from .geometry import panels
     return tuple(n for n in panels.names() if n.startswith("P"))
-
-
-def _library_names() -> list[str]:
-    from .geometry import panels
-    return panels.names()
 
 
 # -- config dataclasses ------------------------------------------------------------------------------
@@ -80,8 +79,8 @@ class PanelConfig:
     def __post_init__(self):
         if (self.name is None) == (self.file is None):
             raise ValueError("give exactly one of panel.name (a library panel) or panel.file (a panel file)")
-        if self.name is not None and self.name not in _library_names():
-            raise ValueError(f"unknown panel {self.name!r}, expected one of {_library_names()}")
+        if self.name is not None and self.name not in panels.names():
+            raise ValueError(f"unknown panel {self.name!r}, expected one of {panels.names()}")
 
     @property
     def title(self) -> str:
@@ -89,8 +88,6 @@ class PanelConfig:
 
     def load(self):
         """The :class:`~flexmold_jax.geometry.panels.Panel` (ValueError/OSError on an unreadable file)."""
-        from .geometry import panels
-        from .geometry.io import load_panel
         if self.name is not None:
             return panels.get(self.name)
         path = Path(self.file)
@@ -100,11 +97,6 @@ class PanelConfig:
             return load_panel(path, name=self.title)
         except ImportError as err:  # e.g. .3dm without rhino3dm
             raise ValueError(f"{path}: {err}") from None
-
-
-def _machine_default(name):
-    f = {f.name: f for f in dataclasses.fields(MachineScene)}[name]
-    return f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
 
 
 @dataclass(frozen=True)
@@ -129,7 +121,6 @@ class MachineConfig:
     tol: float = 1e-9
 
     def __post_init__(self):
-        import math
         if not (math.isfinite(self.pressure) and self.pressure < 0):
             raise ValueError(f"pressure must be a finite suction pressure (< 0), Pa, found {self.pressure}")
         for name in ("gravity", "panel_weight"):
@@ -165,11 +156,6 @@ class OutConfig:
     figures: bool = True
 
 
-def _default_design_options():
-    from .design.mold import DesignOptions
-    return DesignOptions()
-
-
 @dataclass(frozen=True)
 class DesignConfig:
     """One panel's design: ``panel``, ``machine``, ``design`` (a :class:`DesignOptions`), ``out``.
@@ -179,7 +165,7 @@ class DesignConfig:
 
     panel: PanelConfig
     machine: MachineConfig = field(default_factory=MachineConfig)
-    design: Any = field(default_factory=_default_design_options)
+    design: DesignOptions = field(default_factory=DesignOptions)
     out: OutConfig = field(default_factory=OutConfig)
     source: str | None = None
 
@@ -196,7 +182,7 @@ class FacadeConfig:
 
     panels: tuple[str, ...] = field(default_factory=facade_panel_names)
     machine: MachineConfig = field(default_factory=MachineConfig)
-    design: Any = field(default_factory=_default_design_options)
+    design: DesignOptions = field(default_factory=DesignOptions)
     out: OutConfig = field(default_factory=OutConfig)
     workers: int = 1
     source: str | None = None
@@ -211,7 +197,7 @@ class FacadeConfig:
 
 
 def check_panel_names(names):
-    known = _library_names()
+    known = panels.names()
     if not names:
         raise ValueError("panels must name at least one panel")
     bad = [n for n in names if n not in known]
@@ -223,50 +209,10 @@ def check_panel_names(names):
 
 # -- reading ---------------------------------------------------------------------------------------
 
-# DesignOptions annotations from_dict cannot use (``object``, bare ``tuple``) or that read better as Literals
-_DESIGN_HINTS = {
-    "h0": typing.Union[Literal["eq7", "search"], float],
-    "p_bounds": tuple[float, float],
-    "h0_range": tuple[float, float],
-    "icp_dofs": Literal["paper", "full"],
-    "pressure_pose": Literal["refit", "fixed"],
-}
-
-
-def _loose(tp):
-    """Replace annotations from_dict does not know by ones it does (validation is left to the class)."""
-    if tp is object:
-        return Any
-    if tp in (tuple, list):
-        return tuple[Any, ...] if tp is tuple else list[Any]
-    if tp is dict:
-        return Any
-    return tp
-
-
-def design_options_from_dict(data, where: str = "design"):
-    """A :class:`~flexmold_jax.design.mold.DesignOptions` from a table, strictly.
-
-    Unknown keys and bad values are :class:`ConfigError` naming the key path;
-    follows whatever fields DesignOptions has.
-    """
-    from .design.mold import DesignOptions
-
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a table, found {type(data).__name__}")
-    h0 = data.get("h0", "eq7")
-    if not (h0 in ("eq7", "search") or (isinstance(h0, (int, float)) and not isinstance(h0, bool))):
-        raise ConfigError(f'{where}.h0: expected "eq7", "search" or a centroid height in m, found {h0!r}')
-    hints = typing.get_type_hints(DesignOptions)
-    fields = [f for f in dataclasses.fields(DesignOptions) if f.init]
-    spec = [(f.name, _DESIGN_HINTS.get(f.name, _loose(hints[f.name])), dataclasses.field(default=None)) for f in fields]
-    mirror = dataclasses.make_dataclass("DesignOptionsTable", spec, frozen=True)
-    parsed = from_dict(mirror, data, where)  # unknown keys, types, nested weingarten table
-    kwargs = {k: getattr(parsed, k) for k in data}
-    try:
-        return DesignOptions(**kwargs)
-    except (ValueError, TypeError) as err:
-        raise ConfigError(f"{where}: {err}") from None
+def design_options_from_dict(data, where: str = "design") -> DesignOptions:
+    """A :class:`~flexmold_jax.design.DesignOptions` from a table, strictly (unknown keys and bad
+    values are :class:`ConfigError` naming the key path)."""
+    return from_dict(DesignOptions, data, where)
 
 
 def _table(data, key, where, required=False):
@@ -285,7 +231,7 @@ def _common(data, where):
     design = _table(data, "design", where)
     out = _table(data, "out", where)
     return dict(machine=MachineConfig() if machine is None else from_dict(MachineConfig, machine, f"{where}.machine"),
-                design=_default_design_options() if design is None else design_options_from_dict(design, f"{where}.design"),
+                design=DesignOptions() if design is None else design_options_from_dict(design, f"{where}.design"),
                 out=OutConfig() if out is None else from_dict(OutConfig, out, f"{where}.out"))
 
 
@@ -357,13 +303,6 @@ class _FacadeTop:
 
 # -- running ---------------------------------------------------------------------------------------
 
-def resume_supported() -> bool:
-    """Whether :func:`design_mold` takes ``checkpoint=`` and ``resume=`` keyword arguments."""
-    from .design import mold
-    params = inspect.signature(mold.design_mold).parameters
-    return "checkpoint" in params and "resume" in params
-
-
 def _short(m: dict | None) -> dict | None:
     if not m:
         return None
@@ -376,39 +315,16 @@ def _short(m: dict | None) -> dict | None:
 
 
 def summarize_design(design, label: str, seconds: float | None = None) -> dict:
-    """A small JSON-able summary of a :class:`~flexmold_jax.design.mold.MoldDesign`."""
-    import numpy as np
+    """A small JSON-able summary of a :class:`~flexmold_jax.design.DesignResult`."""
     metrics = dict(design.metrics)
     return dict(panel=label, p_star_pa=float(design.p_star), h0_m=float(design.h0), h0_eq7_m=float(design.h0_eq7),
-                h0_search=list(getattr(design, "h0_search", ())),
+                h0_search=list(design.h0_search),
                 steps=max(len(design.history) - 1, 0),
                 final_D=float(design.history[-1]["D"]) if design.history else None,
                 pose=dict(R=np.asarray(design.R).tolist(), t=np.asarray(design.t).tolist()),
                 metrics={k: _short(v) for k, v in metrics.items()},
                 timings_s={k: float(v) for k, v in design.timings.items()},
                 seconds=seconds)
-
-
-def _write_outputs(design, out: Path, figures: bool) -> dict:
-    """Outputs through :func:`flexmold_jax.design.report.write_design`, or a minimal set while it is missing."""
-    import importlib.util
-
-    from .output import write_json
-    if importlib.util.find_spec("flexmold_jax.design.report") is not None:
-        from .design import report
-        files = dict(report.write_design(design, out, figures=figures))
-    else:  # the report module is not there yet: membrane, curves and metrics only
-        import numpy as np
-        files = {}
-        if design.verification is not None:
-            from .machine.output import write_deflation
-            for p in write_deflation(design.scene, design.verification, out, name="verification"):
-                files[p.name] = p
-        files["curves.json"] = write_json(out / "curves.json", dict(curves=[np.asarray(c) for c in design.curves],
-                                                                      p_star_pa=design.p_star))
-    if not (out / "metrics.json").exists():
-        files["metrics.json"] = write_json(out / "metrics.json", design.metrics)
-    return {k: str(v) for k, v in files.items()}
 
 
 def _config_record(config) -> dict:
@@ -425,26 +341,18 @@ def run_design(config: DesignConfig, out_dir, *, resume: bool = False, progress:
                figures: bool | None = None, panel=None) -> dict:
     """Design ``config``'s panel and write everything to ``out_dir``; returns :func:`summarize_design` + files.
 
-    ``resume``: continue from ``out_dir/checkpoint.npz`` (needs :func:`resume_supported`).
+    ``resume``: continue from ``out_dir/checkpoint.npz``.
     ``panel``: the loaded panel, if the caller has it already (default: ``config.panel.load()``).
     """
-    from .design import mold
-    from .output import write_json
-
     out = Path(out_dir)
-    if resume and not resume_supported():
-        raise ValueError("--resume is not supported: design_mold has no checkpoint=/resume= parameters yet")
     panel = config.panel.load() if panel is None else panel
-    scene = config.scene()
-    options = dataclasses.replace(config.design, progress=progress) if hasattr(config.design, "progress") else config.design
-    kwargs = {}
-    if resume_supported():
-        out.mkdir(parents=True, exist_ok=True)
-        kwargs = dict(checkpoint=out / "checkpoint.npz", resume=bool(resume))
+    options = dataclasses.replace(config.design, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    design = mold.design_mold(panel, scene, options, **kwargs)
+    design = design_mold(panel, config.scene(), options, checkpoint=out / "checkpoint.npz", resume=bool(resume))
     seconds = time.perf_counter() - t0
-    files = _write_outputs(design, out, config.out.figures if figures is None else figures)
+    written = write_design(design, out, figures=config.out.figures if figures is None else figures)
+    files = {k: str(v) for k, v in written.items()}
     summary = summarize_design(design, config.panel.title, seconds)
     summary["out"] = str(out)
     summary["files"] = files
@@ -480,13 +388,8 @@ def run_facade(config: FacadeConfig, out_dir, *, workers: int | None = None, sch
     """
     import json
 
-    try:
-        from dask.distributed import Client, LocalCluster, as_completed
-    except ImportError as err:
-        raise ValueError(f"flexmold facade needs dask.distributed (pip install 'dask[distributed]'): {err}") from None
+    from dask.distributed import Client, LocalCluster, as_completed
     from tqdm.auto import tqdm
-
-    from .output import write_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

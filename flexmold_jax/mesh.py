@@ -20,12 +20,14 @@ the same numbering as the LibShell reference data.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
-__all__ = ["Mesh", "MeshError", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates", "banded_coordinates"]
+__all__ = ["Mesh", "MeshError", "MeshCache", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates",
+           "banded_coordinates"]
 
 
 class MeshError(ValueError):
@@ -149,6 +151,42 @@ class Mesh:
             raise MeshError(f"V_rest must be finite with shape {self.V_rest.shape}, found {V.shape}")
         return Mesh(V, self.F, self.edges, self.face_edges, self.opposite,
                     self.boundary_edge, self.boundary_vertex)
+
+
+class MeshCache:
+    """A documented cache of values derived from a mesh, kept per :class:`Mesh` object.
+
+    Entries are keyed on the mesh object (by identity, held weakly: they go when the mesh is
+    garbage collected) and on a hashable ``key`` naming the derived value. A cached value must
+    not refer to its mesh (that would keep the mesh alive). The modules above the mesh that
+    derive per-mesh data (device topology, Hessian pattern, Newton's linear systems) each own one
+    instance, named in their docstrings; ``clear()`` empties it, which only costs recomputation.
+
+    Args:
+        what: what the cache holds (for ``repr``).
+    """
+
+    def __init__(self, what: str):
+        self.what = what
+        self._entries: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def get(self, mesh: "Mesh", key, build):
+        """The value ``key`` of ``mesh``, computed by ``build()`` on first use."""
+        per_mesh = self._entries.setdefault(mesh, {})
+        if key not in per_mesh:
+            per_mesh[key] = build()
+        return per_mesh[key]
+
+    def clear(self) -> None:
+        """Forget every entry."""
+        self._entries.clear()
+
+    def __len__(self) -> int:
+        """Number of meshes with entries."""
+        return len(self._entries)
+
+    def __repr__(self) -> str:
+        return f"MeshCache({self.what!r}, {len(self)} meshes)"
 
 
 def _topology(F: np.ndarray, n: int):

@@ -17,11 +17,11 @@ import pytest
 
 import flexmold_jax as fj
 from flexmold_jax.design import WeingartenOptions
-from flexmold_jax.design.mold import DesignOptions, design_mold
+from flexmold_jax.design import DesignOptions, design_mold
 from flexmold_jax.machine import MachineScene, MembraneConfig, default_scene, segment_distances
 
 COARSE = MembraneConfig(edge=0.02, coarse_edge=0.04, fine_half_size=0.16, band_edge=None)
-OPTIONS = DesignOptions(max_steps=0, rounds=1, verify=False, weingarten=WeingartenOptions(relation="quadratic"))
+OPTIONS = DesignOptions(max_steps=0, rounds=1, verify=False, h0="eq7", weingarten=WeingartenOptions(relation="quadratic"))
 
 
 @pytest.fixture(scope="module")

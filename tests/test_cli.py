@@ -17,7 +17,7 @@ import pytest
 
 from flexmold_jax import cli, experiment
 from flexmold_jax.config import ConfigError
-from flexmold_jax.design import mold
+from flexmold_jax.design import DesignOptions
 from flexmold_jax.machine.scene import MachineScene, MembraneConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,13 +116,13 @@ def test_shipped_config_parses(path):
         cfg = experiment.load_facade_config(path)
         assert cfg.panels == experiment.facade_panel_names()
     elif kind == "scene":
-        from flexmold_jax.machine import load_scene
+        from flexmold_jax.config import load_scene
         load_scene(path)
         return
     else:
         cfg = experiment.load_design_config(path)
-        assert cfg.panel.name in experiment._library_names()
-    assert isinstance(cfg.design, mold.DesignOptions)
+        assert cfg.panel.name in experiment.panels.names()
+    assert isinstance(cfg.design, DesignOptions)
     assert isinstance(cfg.machine.scene(), MachineScene)
     m = cfg.machine.membrane
     if path.stem in ("tp1", "tp2", "tp3", "tp4", "facade") or path.stem.startswith("ablation"):
@@ -139,6 +139,24 @@ def test_shipped_config_parses(path):
         assert cfg.design.icp is False
     if path.stem == "ablation_membrane_only":
         assert cfg.machine.bending is False
+    if path.stem in ("tp1", "tp3", "tp4"):  # the recommended settings are the library's defaults
+        assert cfg.design == DesignOptions() and cfg.machine == experiment.MachineConfig()
+
+
+def test_a_config_naming_only_the_panel_starts_where_the_python_defaults_start(tmp_path):
+    """`flexmold design` with a config that names only the panel and `design_mold(panel,
+    default_scene())` begin from the same machine: after the Weingarten initialisation the two
+    scenes (supports, mesh bands, material, schedule, contact, pressure) are equal."""
+    from flexmold_jax import default_scene, panels
+    from flexmold_jax.design import initial_design
+
+    p = tmp_path / "tp1.toml"
+    p.write_text('[panel]\nname = "TP1"\n')
+    cfg = experiment.load_design_config(p)
+    panel = panels.get("TP1")
+    from_config = initial_design(panel, cfg.scene(), cfg.design)[0]
+    from_python = initial_design(panel, default_scene())[0]
+    assert from_config == from_python
 
 
 def test_machine_config_mirrors_machine_scene():
@@ -154,11 +172,11 @@ def test_machine_config_mirrors_machine_scene():
 
 def test_design_options_follow_design_options_fields(tmp_path):
     p = tmp_path / "d.toml"
-    p.write_text('[panel]\nname = "TP3"\n[design]\nh0 = 0.04\np_bounds = [-2500, -300]\nicp_dofs = "full"\n'
-                 'trust_radius = 0.001\n[design.weingarten]\nmax_iter = 7\nn_ctrl = [9, 9]\n[machine]\nbending = false\n'
+    p.write_text('[panel]\nname = "TP3"\n[design]\nh0 = 0.04\np_bounds = [-2500, -300]\n'
+                 'trust_radius = 0.001\n[design.ablation]\nicp_dofs = "full"\n[design.weingarten]\nmax_iter = 7\nn_ctrl = [9, 9]\n[machine]\nbending = false\n'
                  '[machine.membrane]\nedge = 0.02\n[out]\nfigures = false\n')
     cfg = experiment.load_design_config(p)
-    assert cfg.design.h0 == 0.04 and cfg.design.p_bounds == (-2500.0, -300.0) and cfg.design.icp_dofs == "full"
+    assert cfg.design.h0 == 0.04 and cfg.design.p_bounds == (-2500.0, -300.0) and cfg.design.ablation.icp_dofs == "full"
     assert cfg.design.weingarten.max_iter == 7 and cfg.design.weingarten.n_ctrl == (9, 9)
     assert cfg.design.trust_radius == 0.001
     assert cfg.machine.scene().bending is False and cfg.out.figures is False
@@ -234,7 +252,7 @@ def _metrics(mae):
 def _stub_design(panel, calls):
     return types.SimpleNamespace(
         metrics={"initial": _metrics(1.0), "optimized": _metrics(0.4), "verification": _metrics(0.5)},
-        p_star=-812.5, h0=0.05, h0_eq7=0.3, R=np.eye(3), t=np.zeros(3), timings={"total": 0.01},
+        p_star=-812.5, h0=0.05, h0_eq7=0.3, h0_search=(), R=np.eye(3), t=np.zeros(3), timings={"total": 0.01},
         history=({"D": 2.0}, {"D": 1.0}), curves=[np.zeros((3, 3))] * 4, panel=panel)
 
 
@@ -254,9 +272,8 @@ def stub_design(monkeypatch):
         calls[-1]["figures"] = figures
         return {"metrics.json": out / "metrics.json"}
 
-    from flexmold_jax.design import report
-    monkeypatch.setattr(mold, "design_mold", design_mold)
-    monkeypatch.setattr(report, "write_design", write_design)
+    monkeypatch.setattr(experiment, "design_mold", design_mold)
+    monkeypatch.setattr(experiment, "write_design", write_design)
     return calls
 
 
@@ -284,20 +301,12 @@ def test_design_passes_config_through(stub_design, tmp_path, capsys):
     assert stub_design[-1]["resume"] is True and stub_design[-1]["options"].max_steps == 30
 
 
-def test_design_resume_unsupported(monkeypatch, tmp_path, capsys):
-    monkeypatch.setattr(mold, "design_mold", lambda panel, scene, options=None: pytest.fail("must not run"))
-    p = tmp_path / "d.toml"
-    p.write_text('[panel]\nname = "TP1"\n')
-    code, _, err = run_cli(capsys, "design", p, "--out", tmp_path / "out", "--resume")
-    assert_user_error(code, err, "--resume", "not supported")
-
-
 def test_design_runtime_failure_is_exit_1(monkeypatch, tmp_path, capsys):
     from flexmold_jax.machine.deflate import DeflationError
 
     def fail(panel, scene, options=None, *, checkpoint=None, resume=False):
         raise DeflationError("supports not cleared at 20000 Pa")
-    monkeypatch.setattr(mold, "design_mold", fail)
+    monkeypatch.setattr(experiment, "design_mold", fail)
     p = tmp_path / "d.toml"
     p.write_text('[panel]\nname = "TP1"\n')
     code, _, err = run_cli(capsys, "design", p, "--out", tmp_path / "out", "--quiet")
@@ -442,10 +451,10 @@ def test_reproduce_table1_design_overrides():
     spec = importlib.util.spec_from_file_location("reproduce_table1", ROOT / "experiments" / "reproduce_table1.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    d = mold.DesignOptions()
-    got = mod.design_overrides(["trust_radius=0.001", "rounds=5", "contact_motion=hybrid", "p_bounds=[-2000, -300]"], d)
-    assert got == dict(trust_radius=0.001, rounds=5, contact_motion="hybrid", p_bounds=(-2000, -300))
-    mold.DesignOptions(**got)  # valid options
+    d = DesignOptions()
+    got = mod.design_overrides(["trust_radius=0.002", "rounds=3", "h0=eq7", "p_bounds=[-2000, -300]"], d)
+    assert got == dict(trust_radius=0.002, rounds=3, h0="eq7", p_bounds=(-2000, -300))
+    DesignOptions(**got)  # valid options
     for bad in ("trust_radiu=1", "rounds"):
         with pytest.raises(ValueError, match="KEY=VALUE"):
             mod.design_overrides([bad], d)

@@ -132,6 +132,31 @@ def test_segment_distances_equal_the_brute_force_minimum(within):
     assert np.all(D[near, seg[near]] <= best[near] + 1e-9)  # the reported segment is (one of) the nearest
 
 
+def test_polyline_closest_points_in_numpy_and_jax_agree_with_dense_sampling():
+    """segment_feet is one expression for numpy and jax.numpy: the same values; closest_on_polyline's
+    distance, foot and arc length match a dense sampling of the polyline."""
+    import jax
+    import jax.numpy as jnp
+
+    from flexmold_jax.geometry.polyline import closest_on_polyline, segment_feet
+
+    rng = np.random.default_rng(5)
+    P = np.cumsum(rng.normal(0, 0.05, (9, 3)), axis=0)
+    X = P[rng.integers(0, 8, 50)] + rng.normal(0, 0.02, (50, 3))
+    for a, b in zip(segment_feet(X, P[:-1], P[1:]), jax.jit(lambda *a: segment_feet(*a, jnp))(X, P[:-1], P[1:])):
+        np.testing.assert_allclose(a, np.asarray(b), rtol=1e-15, atol=1e-16)
+    hit = closest_on_polyline(P, X)
+    L = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    u = np.linspace(0, 1, 20001)
+    dense = np.concatenate([P[i] + u[:, None] * (P[i + 1] - P[i]) for i in range(len(L))])
+    arc = np.concatenate([np.cumsum(np.r_[0, L])[i] + u * L[i] for i in range(len(L))])
+    j = np.argmin(np.linalg.norm(X[:, None] - dense[None], axis=2), axis=1)
+    step = L.max() / 20000
+    np.testing.assert_allclose(hit.distance, np.linalg.norm(X - dense[j], axis=1), atol=step)
+    np.testing.assert_allclose(hit.distance, np.linalg.norm(X - hit.foot, axis=1), atol=1e-15)
+    np.testing.assert_allclose(hit.arc, arc[j], atol=2 * step)
+
+
 def test_edge_test_finds_every_edge_sample_inside_a_pipe():
     """On a mesh coarser than the pipe, edges pass through it between their vertices. Only edges
     near a pipe are sampled (the rest cannot reach it): the hits and depths must equal a

@@ -1,4 +1,4 @@
-"""The local-global design loop against targets it can reach exactly (issue: inverse design).
+"""The local-global design loop against targets it can reach exactly.
 
 A reachable target is a membrane the machine itself made: deflate with known
 supports, crop the panel region, and express it in a panel frame moved by a
@@ -27,10 +27,31 @@ import numpy as np
 import pytest
 
 from flexmold_jax.design.icp import rotation_exp
-from flexmold_jax.design.mold import DesignOptions, _load_checkpoint, _Loop, _restore, optimize_supports
-from flexmold_jax.machine import MembraneConfig, Support, Target, deflate, default_scene, square_supports
+from flexmold_jax.design import rounds, search
+from flexmold_jax.design import Ablations, DesignOptions, Target, optimize_supports
+from flexmold_jax.design.checkpoint import load_checkpoint, restore
+from flexmold_jax.design.pressure import frozen_contact_pressure
+from flexmold_jax.design.step import FrozenContact, LoopState
+from flexmold_jax.machine import ContactConfig, MembraneConfig, Support, deflate, default_scene, square_supports
 
-GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, optimizer="gauss-newton")
+# The loop's own mechanics on a coarse mesh, with pose and pressure held: Gauss-Newton steps on a
+# rigidly following contact, every Newton step factored anew (these tests' thresholds were
+# measured with exactly these settings; on this unbanded mesh the design amplifies rounding-level
+# differences of the solves, docs/design.md)
+GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, h0="eq7", trust_radius=None,
+          reuse_factor=False, rounds=1, ablation=Ablations(optimizer="gauss-newton", contact_motion="rigid"))
+FACTORED = ContactConfig(reuse_factor=False, exact_pins=False, chord_contraction=0.25)
+
+
+def gn(**kw) -> DesignOptions:
+    """The GN options with ``kw`` changed."""
+    return DesignOptions(**{**GN, **kw})
+
+
+def _stub_machine(monkeypatch, machine):
+    """Replace every run of the machine in the design (the start and the verifications) by ``machine``."""
+    monkeypatch.setattr(search, "deflate", machine)
+    monkeypatch.setattr(rounds, "deflate", machine)
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +66,7 @@ def made():
 
 def _scene(band_edge):
     return default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, fine_half_size=0.16, band_edge=band_edge),
-                         supports=square_supports(corner_gap=0.015))
+                         supports=square_supports(corner_gap=0.015), contact=FACTORED)
 
 
 @pytest.fixture(scope="module")
@@ -74,10 +95,10 @@ def start_deflation(reachable):
 @pytest.fixture(scope="module")
 def frozen(reachable):
     _, start, target = reachable
-    return optimize_supports(start, target, DesignOptions(rounds=1, verify=False, **GN))
+    return optimize_supports(start, target, gn(verify=False))
 
 
-TRUSTED = DesignOptions(rounds=4, trust_radius=1e-3, verify=True, **GN)
+TRUSTED = gn(rounds=4, trust_radius=1e-3, verify=True)
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +121,9 @@ def test_reachable_target_is_matched_by_the_frozen_model(frozen):
 def test_reachable_design_verifies_in_the_machine(trusted):
     # The re-simulation with the extracted boards must be close to the target and within 0.1 mm
     # of the loop's own (frozen-contact) result: measured 0.051 mm verified, 0.066 mm optimised,
-    # after 4 rounds with a 1 mm trust radius. Without the trust radius (2 rounds, as before
-    # session 6) the boards drifted 4-9 mm along the near-null direction and the machine
-    # verified at 0.205 mm (0.519 mm at the design's pose) against 0.003 mm optimised.
+    # after 4 rounds with a 1 mm trust radius. Without the trust radius (2 rounds) the boards
+    # drifted 4-9 mm along the near-null direction and the machine verified at 0.205 mm
+    # (0.519 mm at the design's pose) against 0.003 mm optimised.
     ver, opt, fixed = (trusted.metrics[k]["mae_mm"] for k in ("verification", "optimized", "verification_fixed_pose"))
     assert ver < 0.1 and abs(ver - opt) < 0.1
     assert fixed < 0.3  # measured 0.155 mm
@@ -122,10 +143,10 @@ def test_trust_radius_bounds_the_boards(reachable, trusted):
         assert np.linalg.norm(c - s.array, axis=1).max() <= 4e-3 * (1 + 1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 acceptance not met: the re-simulated membrane matches, but the boards "
-                                       "drift 3-4 mm along the near-null direction (session 6, trust radius 1 mm; "
-                                       "0.2-0.35 mm with 4 mm bands, session 10): boards 0.1 mm off along the weakest "
-                                       "motion move the panel by only 6 um (benchmarks/board_identifiability.py)")
+@pytest.mark.xfail(strict=True, reason="the re-simulated membrane matches, but the boards drift 3-4 mm along the "
+                                       "near-null direction (trust radius 1 mm; 0.2-0.35 mm with 4 mm bands): boards "
+                                       "0.1 mm off along the weakest motion move the panel by only 6 um "
+                                       "(benchmarks/board_identifiability.py)")
 def test_reachable_boards_are_recovered_within_0_1_mm(reachable, trusted):
     from flexmold_jax.design.curves import arc_parameter
 
@@ -141,7 +162,7 @@ def test_reachable_target_on_a_banded_mesh_verifies_below_0_01_mm():
     millimetres elsewhere on the bullnose when its load step changes (benchmarks/lift_response.py),
     which sets the noise floor of the verification above (about 0.05 mm); with bands the map is smooth.
     Measured 0.0052 mm verified (round 3 of 5), 7e-6 mm optimised, boards within 0.32 mm (started
-    0.8 mm off), 452 s alone (session 10)."""
+    0.8 mm off), 452 s alone."""
     scene = _scene(band_edge=0.004)
     _, start, target = _reachable(scene, deflate(scene))
     design = optimize_supports(start, target, dataclasses.replace(TRUSTED, rounds=6))
@@ -162,7 +183,7 @@ def test_resume_mid_round_continues_the_same_steps(reachable, frozen, tmp_path):
     as the uninterrupted run (the damping is part of the checkpoint)."""
     _, start, target = reachable
     path = tmp_path / "checkpoint.npz"
-    opts = DesignOptions(rounds=1, verify=False, **GN)
+    opts = gn(verify=False)
     optimize_supports(start, target, dataclasses.replace(opts, max_steps=3), checkpoint=path)
     resumed = optimize_supports(start, target, opts, checkpoint=path, resume=True)
     assert len(resumed.history) == len(frozen.history)
@@ -176,9 +197,9 @@ def test_resume_restores_the_best_round(reachable, trusted, trusted_checkpoint, 
     and returns the same design as without the interruption."""
     _, start, target = reachable
     verified = [r["verification"]["mae_mm"] for r in trusted.rounds]
-    state, _, _, best = _restore(_load_checkpoint(trusted_checkpoint), start, target, TRUSTED)
-    assert state["round"] == 3 and len(state["rounds"]) == 3
-    assert best["round"] == int(np.argmin(verified[:3])) and best["mae"] == min(verified[:3])
+    prog, _, _, _, best = restore(load_checkpoint(trusted_checkpoint), start, target, TRUSTED)
+    assert prog.round == 3 and len(prog.rounds) == 3
+    assert best.round == int(np.argmin(verified[:3])) and best.mae == min(verified[:3])
     path = tmp_path / "checkpoint.npz"
     shutil.copy(trusted_checkpoint, path)
     resumed = optimize_supports(start, target, TRUSTED, checkpoint=path, resume=True)
@@ -194,12 +215,10 @@ def test_max_restarts_ends_the_run(reachable, start_deflation, monkeypatch):
     the first, so each later round is a restart; two in a row end the run. A restart's radius is
     half the discarded round's largest node move (a 10 mm radius does not bind the first step,
     so halving the radius alone would repeat the discarded round)."""
-    import flexmold_jax.design.mold as mold
-
     _, start, target = reachable
     same = start_deflation
-    monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False, record=False: same)
-    opts = DesignOptions(rounds=6, trust_radius=1e-2, verify=True, **dict(GN, max_steps=1))
+    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False: same)
+    opts = gn(rounds=6, trust_radius=1e-2, verify=True, max_steps=1)
     design = optimize_supports(start, target, opts)
     verified = [r["verification"]["mae_mm"] for r in design.rounds]
     # (the ICP re-fit from each round's pose differs by ~1e-8 mm: not an improvement)
@@ -212,15 +231,13 @@ def test_max_restarts_ends_the_run(reachable, start_deflation, monkeypatch):
 def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, start_deflation, monkeypatch):
     """A stub machine whose membranes approach the target by 50, 60 and then 1 percent: with
     round_tol = 0.05 the third round's small gain ends the run (of 6 rounds)."""
-    import flexmold_jax.design.mold as mold
-
     _, truth = made
     _, start, target = reachable
     off = start_deflation
     shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
-    monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False, record=False: dataclasses.replace(
+    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
-    opts = DesignOptions(rounds=6, trust_radius=1e-3, verify=True, round_tol=0.05, **dict(GN, max_steps=1))
+    opts = gn(rounds=6, trust_radius=1e-3, verify=True, round_tol=0.05, max_steps=1)
     verified = [r["verification"]["mae_mm"] for r in optimize_supports(start, target, opts).rounds]
     gains = -np.diff(verified) / verified[:-1]
     assert len(verified) == 3 and gains[0] > 0.05 and 0 < gains[1] < 0.05, verified
@@ -230,31 +247,29 @@ def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, start_
     """A stub machine whose membranes approach the target round by round: the rounds before the
     last keep the 10 mm radius, the last one is held to final_trust_radius (0.2 mm) and moves no
     node farther than that, while the unbounded rounds move them by millimetres."""
-    import flexmold_jax.design.mold as mold
-
     _, truth = made
     _, start, target = reachable
     off = start_deflation
     shares = iter([1.0, 0.5, 0.3, 0.2])  # the start's deflation, then one per round
-    monkeypatch.setattr(mold, "deflate", lambda sc, p=None, progress=False, record=False: dataclasses.replace(
+    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
-    opts = DesignOptions(rounds=3, trust_radius=1e-2, final_trust_radius=2e-4, verify=True, **dict(GN, max_steps=1))
+    opts = gn(rounds=3, trust_radius=1e-2, final_trust_radius=2e-4, verify=True, max_steps=1)
     rounds = optimize_supports(start, target, opts).rounds
     radius, moved = ([r[k] for r in rounds] for k in ("trust_radius_m", "moved_m"))
     assert radius == [1e-2, 1e-2, 2e-4], radius
     assert min(moved[:2]) > 1e-3 and 0 < moved[2] <= 2e-4 * (1 + 1e-12), moved
 
 
-OPTAX = dict(GN, optimizer="lbfgs", parametrization="vertex", smoothing=0.0, max_steps=4, rel_tol=0.0)
+OPTAX = dict(smoothing=0.0, max_steps=4, rel_tol=0.0)
 
 
-def _optax_run(reachable, start_deflation, monkeypatch, **kw):
+def _optax_run(reachable, start_deflation, monkeypatch, optimizer="lbfgs", learning_rate=2e-4, **kw):
     """One round of an optax ablation on the start's own deflation (the only machine run)."""
-    import flexmold_jax.design.mold as mold
-
     _, start, target = reachable
-    monkeypatch.setattr(mold, "deflate", lambda scene, p=None, progress=False, record=False: start_deflation)
-    return optimize_supports(start, target, DesignOptions(rounds=1, verify=False, **dict(OPTAX, **kw)))
+    ablation = Ablations(optimizer=optimizer, learning_rate=learning_rate, parametrization="vertex",
+                         contact_motion="rigid")
+    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False: start_deflation)
+    return optimize_supports(start, target, gn(verify=False, ablation=ablation, **dict(OPTAX, **kw)))
 
 
 def test_lbfgs_ablation_descends_on_the_raw_gradient(reachable, start_deflation, monkeypatch):
@@ -285,14 +300,13 @@ def test_pressure_search_with_the_pose_refitted_recovers_the_made_pressure(made,
     scene, truth = made
     target = reachable[2]
     moved = target.with_pose(target.R, target.t + np.array([0.0, 0.002, 0.0]))
-    found = {}
-    for pose in ("refit", "fixed"):
-        opts = DesignOptions(pressure_pose=pose, p_bounds=(-3000.0, -200.0), p_tol=1e-3)
-        loop = _Loop(scene, truth.x, truth.pinned, truth.contact_curve, scene.pressure, moved, opts)
-        loop.x, loop.p = loop.relax(loop.x, scene.pressure - 400.0), scene.pressure - 400.0
-        loop.optimal_pressure()
-        found[pose] = loop
-    refit, fixed = found["refit"], found["fixed"]
+    opts = gn(icp=True)
+    model = FrozenContact(scene, truth.x, truth.pinned, truth.contact_curve, opts, search.interior_seed(moved))
+    start = model.start(scene.pressure - 400.0, moved)
+    start = start.replace(x=model.relax(start.x, start.p))
+    found = {refit: frozen_contact_pressure(model, start, bounds=(-3000.0, -200.0), tol=1e-3, refit=refit)[0]
+             for refit in (True, False)}
+    refit, fixed = found[True], found[False]
     assert abs(refit.p - scene.pressure) < 0.5, refit.p
     assert np.allclose(refit.target.t, target.t, atol=1e-6) and np.allclose(refit.target.R, target.R, atol=1e-6)
     assert np.abs(refit.x - truth.x).max() < 1e-6
@@ -327,27 +341,26 @@ def test_height_search_lowers_boards_that_stand_too_high_back_to_the_made_height
     assert design.h0 == pytest.approx(made_height, abs=1e-12)
 
 
-def test_a_membrane_on_no_support_is_a_clear_error(made, reachable):
+def test_a_membrane_on_no_support_is_a_clear_error(made):
     scene, truth = made
     with pytest.raises(ValueError, match="touches no support"):
-        _Loop(scene, truth.x, truth.pinned, np.full_like(truth.contact_curve, -1), scene.pressure, reachable[2],
-              DesignOptions())
+        FrozenContact(scene, truth.x, truth.pinned, np.full_like(truth.contact_curve, -1), DesignOptions(), (0.0, 0.0))
 
 
 def test_a_failed_relaxation_at_p_star_is_an_error_not_a_missing_membrane(made, reachable, monkeypatch):
-    import flexmold_jax.design.mold as mold
+    from flexmold_jax.design import pressure
 
     scene, truth = made
-    loop = _Loop(scene, truth.x, truth.pinned, truth.contact_curve, scene.pressure, reachable[2], DesignOptions(icp=False))
-    monkeypatch.setattr(mold, "secant_minimize", lambda f, p0, *args: (p0 - 10.0, []))
-    monkeypatch.setattr(_Loop, "relax", lambda self, x, p=None: None)
+    model = FrozenContact(scene, truth.x, truth.pinned, truth.contact_curve, gn(), (0.0, 0.0))
+    state = model.start(scene.pressure, reachable[2])
+    monkeypatch.setattr(pressure, "secant_minimize", lambda f, p0, *args: (p0 - 10.0, []))
+    monkeypatch.setattr(FrozenContact, "relax", lambda self, x, p: None)
     with pytest.raises(RuntimeError, match="p\\* = -1010 Pa"):
-        loop.optimal_pressure()
-    assert loop.x is not None and loop.p == scene.pressure  # the loop's state is left as it was
+        frozen_contact_pressure(model, state, refit=False)
 
 
 def test_contact_follow_maps():
-    from flexmold_jax.design.mold import contact_follow
+    from flexmold_jax.design import contact_follow
 
     rng = np.random.default_rng(3)
     n = rng.normal(size=(5, 3))
@@ -368,13 +381,13 @@ def test_in_plane_directions_keep_flat_boards_flat():
     """curve_directions = "in_plane": every node moves within its board's plane, normal to the
     centerline; a corner node two boards share moves along both planes (their common line).
     So any combination of the directions leaves each (tilted) board in its plane."""
-    from flexmold_jax.design.mold import _curve_nodes, _in_plane_bases, _normal_bases
+    from flexmold_jax.design.parametrization import curve_nodes, in_plane_bases, normal_bases
 
     tilt = rotation_exp((0.03, 0.0, 0.0))  # boards 1.7 degrees off vertical, as Weingarten planes are
     curves = [s.array @ tilt.T for s in square_supports()]
-    nodes, ids, chain = _curve_nodes(curves)
+    nodes, ids, chain = curve_nodes(curves)
     assert nodes.shape[0] == sum(len(c) for c in curves) - 4  # the four corners are shared
-    Q = _in_plane_bases(curves, nodes, ids, _normal_bases(nodes, chain))[:, :, 0]
+    Q = in_plane_bases(curves, nodes, ids, normal_bases(nodes, chain))[:, :, 0]
     assert np.allclose(np.linalg.norm(Q, axis=1), 1.0) and np.all(Q[:, 1] > 0.99)
     moved = nodes + np.random.default_rng(1).normal(size=(nodes.shape[0], 1)) * 1e-3 * Q
     for c, i in zip(curves, ids):
@@ -392,40 +405,56 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
     the round's start; a step that stays inside it is taken unchanged."""
     import scipy.sparse as sp
 
-    from flexmold_jax.design.mold import _Loop
+    from flexmold_jax.design.parametrization import Parametrization
 
     rng = np.random.default_rng(5)
-    loop = _Loop.__new__(_Loop)  # the host-side state _try needs, without a machine run
-    loop.opts, loop.radius = DesignOptions(trust_radius=1e-3), 1e-3
-    loop.nodes0 = rng.normal(size=(12, 3))
-    loop.nodes = loop.nodes0.copy()
-    loop.x, loop.dof_index, loop.B = np.zeros((4, 3)), np.arange(0), sp.csr_matrix((0, 36))
-    loop.relax, loop.objective = (lambda x: x), (lambda x: 0.0)
+    nodes0 = rng.normal(size=(12, 3))
+    model = FrozenContact.__new__(FrozenContact)  # what try_move needs, without a machine run
+    model.opts, model.radius = DesignOptions(), 1e-3
+    model.param = Parametrization(np.arange(0), None, None, nodes0, None, None, sp.csr_matrix((0, 36)), None, None)
+    model.relax, model.objective = (lambda x, p: x), (lambda x, target: 0.0)
+    state = LoopState(np.zeros((4, 3)), 0.0, None, nodes0.copy())
     small = rng.normal(size=(12, 3)) * 1e-4
-    assert loop._try(small, 1.0) == 0.0
-    assert np.allclose(loop.nodes, loop.nodes0 + small, rtol=0, atol=1e-15)
+    state, D = model.try_move(state, small, 1.0)
+    assert D == 0.0 and np.allclose(state.nodes, nodes0 + small, rtol=0, atol=1e-15)
     for _ in range(30):
-        loop._try(rng.normal(size=(12, 3)) * 2e-3, 1.0)
-        assert np.linalg.norm(loop.nodes - loop.nodes0, axis=1).max() <= 1e-3 * (1 + 1e-12)
-    assert np.linalg.norm(loop.nodes - loop.nodes0, axis=1).max() > 0.99e-3  # the bound is reached
+        state = model.try_move(state, rng.normal(size=(12, 3)) * 2e-3, 1.0)[0]
+        assert np.linalg.norm(state.nodes - nodes0, axis=1).max() <= 1e-3 * (1 + 1e-12)
+    assert np.linalg.norm(state.nodes - nodes0, axis=1).max() > 0.99e-3  # the bound is reached
 
 
-@pytest.mark.parametrize("bad, match", [(dict(trust_radius=0.0), "trust_radius"),
-                                        (dict(trust_radius=-1e-3), "trust_radius"),
-                                        (dict(max_restarts=0), "max_restarts"),
+@pytest.mark.parametrize("bad, match", [(dict(trust_radius=-1e-3), "trust_radius"),
+                                        (dict(trust_radius="1 mm"), "trust_radius"),
+                                        (dict(max_restarts=-1), "max_restarts"),
                                         (dict(max_restarts=1.5), "max_restarts"),
                                         (dict(max_restarts=True), "max_restarts"),
-                                        (dict(trust_radius=1e-3, parametrization="vertex"), "curve"),
-                                        (dict(pressure_pose="joint"), "pressure_pose"),
+                                        (dict(ablation=Ablations(parametrization="vertex")), "curve"),
                                         (dict(pressure_each_round=1), "pressure_each_round"),
                                         (dict(h0="high"), "h0"), (dict(h0=True), "h0"),
                                         (dict(h0_step=0.0), "h0_step"),
                                         (dict(h0_range=(0.1, 0.05)), "h0_range"),
                                         (dict(h0="search", optimize_pressure=False), "optimize_pressure"),
                                         (dict(round_tol=1.0), "round_tol"), (dict(round_tol=-0.1), "round_tol"),
-                                        (dict(final_trust_radius=1e-3), "final_trust_radius"),
+                                        (dict(trust_radius=None, final_trust_radius=1e-3), "final_trust_radius"),
                                         (dict(trust_radius=2e-3, rounds=1, final_trust_radius=1e-3), "rounds >= 2"),
-                                        (dict(trust_radius=2e-3, final_trust_radius=0.0), "final_trust_radius")])
+                                        (dict(trust_radius=2e-3, final_trust_radius=-1e-3), "final_trust_radius"),
+                                        (dict(ablation="gauss-newton"), "Ablations")])
 def test_design_options_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         DesignOptions(**bad)
+
+
+@pytest.mark.parametrize("bad, match", [(dict(pressure_pose="joint"), "pressure_pose"),
+                                        (dict(optimizer="sgd"), "optimizer"),
+                                        (dict(contact_motion="sliding"), "contact_motion"),
+                                        (dict(contact_motion="history", parametrization="vertex"), "history"),
+                                        (dict(icp_dofs="two"), "icp_dofs")])
+def test_ablations_reject_bad_values(bad, match):
+    with pytest.raises(ValueError, match=match):
+        Ablations(**bad)
+
+
+def test_zero_trust_radius_and_restarts_mean_no_limit():
+    """TOML has no null: 0 switches the trust radius and the restart limit off."""
+    opts = DesignOptions(trust_radius=0, max_restarts=0)
+    assert opts.trust_radius is None and opts.max_restarts is None

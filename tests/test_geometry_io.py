@@ -127,3 +127,29 @@ def test_bad_files_give_clear_errors(tmp_path):
     write_mesh(tmp_path / "line.vtu", np.eye(3), np.array([[0, 1, 2]]))
     with pytest.raises(ValueError, match="polyline"):
         read_curve(tmp_path / "line.vtu")
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".ply"])
+def test_write_mesh_point_data_and_atomic_replace(tmp_path, suffix):
+    """Bool point data is stored as uint8, other dtypes as given; an (n, k) array stays one array
+    in VTU and becomes k columns name_0 ... in PLY. The file is written through a temporary file
+    in the same folder, which is gone afterwards (also for the output.write_membrane wrapper)."""
+    import meshio
+
+    from flexmold_jax.output import write_membrane
+
+    x = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    F = np.array([[0, 2, 1], [1, 2, 3]])
+    data = {"pinned": np.array([True, False, False, True]), "curve": np.array([-1, 0, 1, 1], np.int32),
+            "displacement": np.arange(12.0).reshape(4, 3)}
+    for path in (write_mesh(tmp_path / f"a{suffix}", x, F, data), write_membrane(tmp_path / f"b{suffix}", x, F, data)):
+        m = meshio.read(path)
+        np.testing.assert_array_equal(m.points, x)
+        np.testing.assert_array_equal(np.asarray(m.point_data["pinned"]).ravel(), data["pinned"].astype(np.uint8))
+        np.testing.assert_array_equal(np.asarray(m.point_data["curve"]).ravel(), data["curve"])
+        if suffix == ".vtu":
+            np.testing.assert_array_equal(m.point_data["displacement"], data["displacement"])
+        else:
+            got = np.stack([np.asarray(m.point_data[f"displacement_{i}"]).ravel() for i in range(3)], 1)
+            np.testing.assert_array_equal(got, data["displacement"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"a{suffix}", f"b{suffix}"]

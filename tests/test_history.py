@@ -69,18 +69,16 @@ def test_recording_leaves_the_deflation_unchanged_and_needs_a_history(scene):
 def test_the_history_design_model_moves_stuck_vertices_by_the_tangent(scene, recorded):
     """contact_motion = "history": a step of the centerline nodes moves each design vertex by the
     tangent's prediction (the loop's merged corner nodes are the supports' own, as the gap leaves none)."""
-    from flexmold_jax.design.mold import DesignOptions, _Loop
-    from flexmold_jax.machine import Target
+    from flexmold_jax.design import Ablations, DesignOptions
+    from flexmold_jax.design.parametrization import parametrize
 
     base, T, _ = recorded
     with pytest.raises(ValueError, match="parametrization"):
-        DesignOptions(contact_motion="history", parametrization="vertex")
-    inside = (np.abs(base.x[:, 0]) <= 0.08) & (np.abs(base.x[:, 2]) <= 0.08)
-    target = Target(base.x[inside], np.eye(3), np.zeros(3))
-    opts = DesignOptions(contact_motion="history", icp=False, optimize_pressure=False)
-    loop = _Loop(scene, base.x, base.pinned, base.contact_curve, base.pressure, target, opts, tangent=T)
-    delta = np.random.default_rng(0).normal(size=loop.nodes.shape) * 1e-4
-    assert loop.nodes.shape[0] * 3 == T.shape[2]
-    np.testing.assert_allclose(loop._move(delta), (T @ delta.ravel())[loop.dof_index], rtol=0, atol=1e-15)
+        Ablations(contact_motion="history", parametrization="vertex")
+    opts = DesignOptions(ablation=Ablations(contact_motion="history"))
+    param = parametrize(scene, base.x, base.contact_curve, opts, tangent=T)
+    delta = np.random.default_rng(0).normal(size=param.nodes0.shape) * 1e-4
+    assert param.nodes0.shape[0] * 3 == T.shape[2]
+    np.testing.assert_allclose(param.move(delta), (T @ delta.ravel())[param.dof_index], rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match="without the tangent"):
-        _Loop(scene, base.x, base.pinned, base.contact_curve, base.pressure, target, opts)._move(delta)
+        parametrize(scene, base.x, base.contact_curve, opts).move(delta)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import flexmold_jax as fm
-from flexmold_jax.config import ConfigError
+from flexmold_jax.config import ConfigError, load_scene
 from flexmold_jax.machine import (DeflationError, MachineScene, MembraneConfig, Schedule, Sensor, Support, deflate,
-                                  default_scene, height_at, interior_problem, load_scene, segment_distances,
+                                  default_scene, height_at, interior_problem, segment_distances,
                                   solve_interior, square_supports)
 
 COARSE = MembraneConfig(edge=0.02, coarse_edge=None, band_edge=None)  # 34 x 45 nodes: fast, and mirror-symmetric in z (odd node count)
@@ -44,15 +44,22 @@ def test_final_state_is_the_core_pinned_equilibrium(scene, result):
     assert sol.converged and np.abs(sol.x - result.x).max() < 1e-9
 
 
-def test_factor_reuse_gives_the_same_deflation(scene, result):
-    """contact.reuse_factor (chord steps with a carried factor): the same contact set and the same
-    membrane to well within 1e-6 m (the loose intermediate tolerance moves it by ~3e-8 m)."""
+def test_factor_reuse_gives_the_same_deflation(scene):
+    """contact.reuse_factor (chord steps with a carried factor, newly pinned DOFs by the factor's
+    own rows) against a factorisation at every Newton step: the same contact set and the same
+    membrane to well within 1e-6 m (the loose intermediate tolerance moves it by ~3e-8 m).
+
+    (With ``exact_pins``, the default, a group of contacts on this coarse unbanded mesh sticks one
+    load step later, and millimetres elsewhere on the bullnose: docs/machine.md.)"""
     from dataclasses import replace
 
-    r = deflate(replace(scene, contact=replace(scene.contact, reuse_factor=True)))
-    assert np.array_equal(r.pinned, result.pinned) and np.array_equal(r.contact_curve, result.contact_curve)
-    assert np.abs(r.x - result.x).max() < 1e-6
-    assert r.solution.converged and len(r.steps) == len(result.steps)
+    from flexmold_jax.machine import ContactConfig
+
+    plain = deflate(replace(scene, contact=ContactConfig(reuse_factor=False)))
+    r = deflate(replace(scene, contact=ContactConfig(reuse_factor=True, exact_pins=False, chord_contraction=0.25)))
+    assert np.array_equal(r.pinned, plain.pinned) and np.array_equal(r.contact_curve, plain.contact_curve)
+    assert np.abs(r.x - plain.x).max() < 1e-6
+    assert r.solution.converged and len(r.steps) == len(plain.steps)
 
 
 def test_mirror_symmetric_scene_gives_mirror_symmetric_membrane(scene, result):
@@ -238,8 +245,9 @@ def test_chord_contraction_is_checked_and_reaches_the_carried_factor():
             ContactConfig(chord_contraction=bad)
     deflate_module = importlib.import_module("flexmold_jax.machine.deflate")  # (the package exports the function)
     scene = default_scene()
-    run = deflate_module.MachineRun(replace(scene, contact=ContactConfig(reuse_factor=True, chord_contraction=0.5)))
-    assert run.reuse.contraction == 0.5 and deflate_module.MachineRun(scene).reuse is None
+    run = deflate_module.MachineRun(replace(scene, contact=ContactConfig(chord_contraction=0.3)))
+    assert run.reuse.contraction == 0.3
+    assert deflate_module.MachineRun(replace(scene, contact=ContactConfig(reuse_factor=False))).reuse is None
 
 
 def test_supports_the_inflation_cannot_clear_give_a_clear_error():

@@ -3,8 +3,9 @@ import meshio
 import numpy as np
 import pytest
 
-from flexmold_jax.machine import (MembraneConfig, Target, deflate, default_scene, optimal_pressure,
-                                  render_deflation, write_deflation)
+from flexmold_jax.design import Target, optimal_pressure
+from flexmold_jax.machine import MembraneConfig, deflate, default_scene
+from flexmold_jax.output import render_deflation, write_deflation
 from flexmold_jax.machine.deflate import panel_load
 
 COARSE = MembraneConfig(edge=0.02, coarse_edge=None, band_edge=None)

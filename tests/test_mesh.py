@@ -55,3 +55,24 @@ def test_non_manifold_edge_is_rejected():
     F = np.array([[0, 1, 2], [1, 0, 3], [1, 0, 4]])
     with pytest.raises(MeshError, match="non-manifold"):
         Mesh.from_arrays(V, F)
+
+
+def test_mesh_cache_computes_once_and_forgets_a_collected_mesh():
+    """A MeshCache builds a value once per mesh object and key, and drops a mesh's entries when
+    the mesh is garbage collected (or on clear())."""
+    import gc
+
+    from flexmold_jax.mesh import MeshCache
+
+    cache, builds = MeshCache("test values"), []
+    mesh = rectangle(0.2, 0.1, 4, 3)
+    build = lambda: builds.append(1) or np.zeros(3)  # noqa: E731
+    first = cache.get(mesh, "zeros", build)
+    assert cache.get(mesh, "zeros", build) is first and len(builds) == 1 and len(cache) == 1
+    other = rectangle(0.2, 0.1, 4, 3)  # equal arrays, another object: its own entry
+    assert cache.get(other, "zeros", build) is not first and len(builds) == 2
+    del mesh
+    gc.collect()
+    assert len(cache) == 1
+    cache.clear()
+    assert len(cache) == 0

@@ -43,6 +43,21 @@ def test_linear_solvers_reach_the_same_equilibrium(sheet, dome, option):
     assert np.abs(sol.x - dome.x).max() < 1e-10
 
 
+def test_energy_program_follows_the_mesh_size_and_both_reach_the_same_equilibrium(sheet, dome):
+    """energy_program="auto" evaluates small meshes with the blocked program and meshes of at least
+    FUSED_MIN_FACES faces with the fused one; forced either way, Newton reaches the same state
+    (the two programs agree to round-off)."""
+    from flexmold_jax.solve.newton import FUSED_MIN_FACES, NewtonOptions
+
+    mesh, pinned = sheet
+    big = rectangle(1.0, 1.0, 72, 72)
+    assert mesh.n_faces < FUSED_MIN_FACES <= big.n_faces
+    assert not NewtonOptions().fused(mesh) and NewtonOptions().fused(big)
+    assert NewtonOptions(energy_program="fused").fused(mesh) and not NewtonOptions(energy_program="blocked").fused(big)
+    sol = solve_equilibrium(mesh, MAT, mesh.V_rest, pinned, p=-800.0, energy_program="fused")
+    assert sol.converged and np.abs(sol.x - dome.x).max() < 1e-12
+
+
 @pytest.mark.parametrize("system", ["free", "dirichlet"])
 def test_newton_system_is_the_exact_free_hessian(sheet, dome, system):
     """The matrix Newton factors (packed element blocks scattered into the system's upper triangle)
@@ -50,11 +65,11 @@ def test_newton_system_is_the_exact_free_hessian(sheet, dome, system):
     ``system="dirichlet"`` the pinned rows carry no off-diagonal entries."""
     from flexmold_jax.energy.api import shell_params
     from flexmold_jax.energy.shell import terms_for
-    from flexmold_jax.solve.newton import NewtonOptions, _Problem
+    from flexmold_jax.solve.newton import NewtonOptions, NewtonProblem
 
     mesh, pinned = sheet
     params = shell_params(mesh, MAT, -800.0, 9.81)
-    prob = _Problem(mesh, terms_for(params.material, -800.0, 9.81), np.repeat(pinned, 3),
+    prob = NewtonProblem(mesh, terms_for(params.material, -800.0, 9.81), np.repeat(pinned, 3),
                     NewtonOptions(system=system), params.V_rest)
     Ax, _ = prob.hessian(dome.x.reshape(-1), params, False)
     n = prob.sys.free.size
@@ -197,7 +212,7 @@ def test_unconverged_solve_is_never_silent(sheet):
 
 @pytest.mark.parametrize("bad, match", [
     (dict(tol=-1.0), "tol"), (dict(ramp=0), "ramp"), (dict(linear_solver="magic"), "linear_solver"),
-    (dict(hessian="approx"), "hessian"), (dict(system="full"), "system"),
+    (dict(hessian="approx"), "hessian"), (dict(system="full"), "system"), (dict(energy_program="jit"), "energy_program"),
 ])
 def test_bad_options_are_rejected(sheet, bad, match):
     mesh, pinned = sheet

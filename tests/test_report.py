@@ -1,4 +1,4 @@
-"""Machine outputs and figures of a mold design (flexmold_jax.design.report), on a synthetic design."""
+"""Machine outputs and figures of a mold design (flexmold_jax.output.design), on a synthetic design."""
 import csv
 import json
 import types
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from flexmold_jax import panels
-from flexmold_jax.design import report
+from flexmold_jax.output import design as report
 from flexmold_jax.design.metrics import table1_metrics
 from flexmold_jax.machine.deflate import height_at
-from flexmold_jax.machine.pressure import Target
+from flexmold_jax.design import Target
 from flexmold_jax.machine.scene import MembraneConfig, default_scene
 
 
@@ -20,7 +20,7 @@ def _rot_x(a):
 
 
 def synthetic_design():
-    """A MoldDesign-like namespace: a smooth bowl-shaped membrane under a posed TP1, no design loop."""
+    """A DesignResult-like namespace: a smooth bowl-shaped membrane under a posed TP1, no design loop."""
     scene = default_scene(membrane=MembraneConfig(edge=0.04, coarse_edge=None, band_edge=None))
     mesh = scene.mesh
     V = np.asarray(mesh.V_rest, dtype=float)

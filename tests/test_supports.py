@@ -1,5 +1,4 @@
 """Initial support curves (paper Sec. 4.2, Fig. 7, Eq. 7): fillet-pipe centerlines, h0, levelling, placement."""
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -114,10 +113,9 @@ def test_initial_height_eq7():
         initial_height(0.0, 0.0, d)
 
 
-def test_scene_overrides_keywords_and_errors(tp3):
+def test_keywords_set_the_radius_and_samples_and_bad_input_is_rejected(tp3):
     panel, fit, _ = tp3
-    scene = SimpleNamespace(membrane_size=(0.66, 0.88), contact_radius=0.004, plane_offset=0.01)
-    sup = initial_supports(fit, panel, scene, contact_radius=1.0, samples=8)
+    sup = initial_supports(fit, panel, contact_radius=0.004, plane_offset=0.01, samples=8)
     assert sup.contact_radius == 0.004 and all(c.shape == (8, 3) for c in sup.curves)
     axis, value, sign = sup.planes[0]
     np.testing.assert_allclose(sign * (_to_panel(sup, sup.curves[0])[:, axis] - value), 0.004, atol=1e-9)

@@ -10,13 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from flexmold_jax import panels
 from flexmold_jax.geometry import BSplineSurface, clamped_knots, lsq_surface
-from flexmold_jax.design.weingarten import (
-    WeingartenFit,
-    WeingartenOptions,
-    k_abs_k,
-    relation_residual,
-    weingarten_fit,
-)
+from flexmold_jax.design import WeingartenFit, WeingartenOptions, k_abs_k, relation_residual, weingarten_fit
 
 HALF = 0.1025  # m, half panel width
 
@@ -118,7 +112,7 @@ def test_weingarten_surface_is_left_in_place_and_coefficients_recovered():
     target = _height_field(_weingarten_revolution(lam, mu), n_ctrl=12, x0=0.3)
     U, V = _grid(21)
     assert np.abs(np.asarray(relation_residual(target, lam, mu, -1.0, U, V))).max() < 2e-3  # target is Weingarten
-    opts = WeingartenOptions(n_ctrl=(12, 12), relation_samples=(28, 28), target_samples=(30, 30), closeness=1e4)
+    opts = WeingartenOptions(n_ctrl=(12, 12), relation_samples=(28, 28), closeness_samples=(30, 30), closeness=1e4)
     fit = weingarten_fit(target, opts)
     assert fit.rms_distance < 3e-7 and fit.max_distance < 2e-6
     assert fit.rms_relation < 1e-3
@@ -183,8 +177,8 @@ def test_ablations():
 def test_input_validation():
     with pytest.raises(ValueError, match="relation"):
         WeingartenOptions(relation="cubic")
-    with pytest.raises(ValueError, match="aux"):
-        WeingartenOptions(formulation="aux", solver="jaxopt")
+    with pytest.raises(ValueError, match="formulation"):
+        WeingartenOptions(formulation="explicit")
     with pytest.raises(ValueError, match="fairness"):
         WeingartenOptions(fairness=-1.0)
     with pytest.raises(ValueError, match="n_ctrl"):

@@ -15,22 +15,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.polyline import closest_on_polyline
+
 __all__ = ["arc_parameter", "extract_curve", "pipe_normals"]
 
 
 def arc_parameter(polyline, points) -> tuple[np.ndarray, np.ndarray]:
     """Arc length s (k,) of the closest points on ``polyline`` (m, 3) to ``points`` (k, 3), and the foot points (k, 3)."""
-    P = np.asarray(polyline, dtype=float)
-    X = np.atleast_2d(np.asarray(points, dtype=float))
-    A, B = P[:-1], P[1:]
-    AB = B - A
-    L = np.linalg.norm(AB, axis=1)
-    t = np.clip(np.einsum("ksd,sd->ks", X[:, None] - A[None], AB) / (L**2)[None], 0.0, 1.0)
-    C = A[None] + t[..., None] * AB[None]
-    seg = np.argmin(np.sum((X[:, None] - C) ** 2, axis=2), axis=1)
-    s0 = np.concatenate([[0.0], np.cumsum(L)])
-    rows = np.arange(X.shape[0])
-    return s0[seg] + t[rows, seg] * L[seg], C[rows, seg]
+    hit = closest_on_polyline(polyline, points)
+    return hit.arc, hit.foot
 
 
 def pipe_normals(polyline, points) -> np.ndarray:

@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .objective import closest_points
 
@@ -57,12 +58,8 @@ def _hat(w):
 
 
 def rotation_exp(w) -> np.ndarray:
-    """Rotation matrix exp([w]) (3, 3) of a rotation vector w (3,), rad (Rodrigues)."""
-    w = np.asarray(w, dtype=np.float64)
-    th, K = np.linalg.norm(w), _hat(w)
-    if th < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * K @ K
+    """Rotation matrix exp([w]) (3, 3) of a rotation vector w (3,), rad (scipy's ``Rotation.from_rotvec``)."""
+    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64)).as_matrix()
 
 
 def _left_jacobian(w) -> np.ndarray:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from ..geometry.polyline import closest_on_segments
 from .objective import closest_points
 
 __all__ = ["error_vectors", "distances", "boundary_points_mask", "table1_metrics"]
@@ -51,13 +52,6 @@ def distances(x, F, target_points) -> np.ndarray:
     return np.linalg.norm(error_vectors(x, F, target_points), axis=1)
 
 
-def _segment_distance(P, A, B):
-    """Distances (k,) of 2-D points P (k, 2) to the nearest of segments A-B (s, 2) each."""
-    d = B - A
-    s = np.clip(np.einsum("ksj,sj->ks", P[:, None] - A[None], d) / np.einsum("sj,sj->s", d, d), 0, 1)
-    return np.linalg.norm(P[:, None] - (A[None] + s[..., None] * d[None]), axis=2).min(axis=1)
-
-
 def boundary_points_mask(target_points, band: float, target_boundary=None) -> np.ndarray:
     """(k,) bool: the target points within ``band`` m of the panel boundary.
 
@@ -79,7 +73,7 @@ def boundary_points_mask(target_points, band: float, target_boundary=None) -> np
     except (QhullError, ValueError):
         return np.ones(P.shape[0], dtype=bool)
     edges = hull.simplices
-    return _segment_distance(Q, Q[edges[:, 0]], Q[edges[:, 1]]) < band
+    return closest_on_segments(Q, Q[edges[:, 0]], Q[edges[:, 1]])[0] < band
 
 
 def _pct(value, divisor):

@@ -27,6 +27,7 @@ from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import laplacian
 from scipy.sparse.linalg import splu
 
 __all__ = ["ring_laplacian", "design_graph", "smoothing_matrix", "smoothing_operator", "mean_edge_length",
@@ -77,7 +78,7 @@ def ring_laplacian(edges, n: int, *, X=None, units: str = "graph") -> sp.csr_mat
     else:
         raise ValueError(f"units must be 'graph' or 'metric', found {units!r}")
     A = sp.coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
-    return (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+    return laplacian(A, use_out_degree=True).tocsr()  # degrees as row sums, D = diag(A 1)
 
 
 def design_graph(mesh_edges, design_mask):

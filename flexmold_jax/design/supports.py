@@ -40,7 +40,7 @@ from scipy.optimize import minimize
 from ..geometry.bspline import BSplineSurface
 from .weingarten import WeingartenFit
 
-__all__ = ["InitialSupports", "initial_supports", "initial_height"]
+__all__ = ["InitialSupports", "initial_supports", "initial_height", "arc_centroid"]
 
 _GRID = 129  # start grid for the foot-point Newton iterations
 
@@ -169,7 +169,7 @@ def _centerlines(surface, box, offset, radius, samples):
     return np.split(centres, 4), planes
 
 
-def _centroid(curves) -> np.ndarray:
+def arc_centroid(curves) -> np.ndarray:
     """Arc-length weighted centroid of polylines (3,)."""
     mids, lengths = [], []
     for c in curves:
@@ -195,15 +195,13 @@ def _level(points: np.ndarray, centroid: np.ndarray):
     return (float(res.x[0]), float(res.x[1])) if res.fun <= height(np.zeros(2)) else (0.0, 0.0)
 
 
-def initial_supports(fit: WeingartenFit, panel, scene=None, *, membrane_size=(0.66, 0.88), contact_radius=0.0065,
+def initial_supports(fit: WeingartenFit, panel, *, membrane_size=(0.66, 0.88), contact_radius=0.0065,
                      plane_offset=0.02, samples: int = 64) -> InitialSupports:
     """Initial support centerlines, height h0 and panel pose from a Weingarten fit.
 
     Args:
       fit: `WeingartenFit` of the panel (its surface must reach the section planes).
       panel: the `Panel` (or its `BSplineSurface`) the fit was made for, panel frame.
-      scene: optional object with ``membrane_size``, ``contact_radius`` and
-        ``plane_offset``; when given these replace the keyword arguments.
       membrane_size: (x, z) extent of the clamped membrane, m.
       contact_radius: R = r + h/2, m (5 mm bullnose + 1.5 mm half thickness).
       plane_offset: distance of the section planes outside the panel boundary, m.
@@ -213,8 +211,6 @@ def initial_supports(fit: WeingartenFit, panel, scene=None, *, membrane_size=(0.
     Raises:
       ValueError: bad input, or curves (with the contact radius) outside the membrane footprint.
     """
-    if scene is not None:
-        membrane_size, contact_radius, plane_offset = scene.membrane_size, scene.contact_radius, scene.plane_offset
     if not isinstance(fit, WeingartenFit):
         raise ValueError(f"fit: expected a WeingartenFit, found {type(fit).__name__}")
     surface = getattr(panel, "surface", panel)
@@ -228,7 +224,7 @@ def initial_supports(fit: WeingartenFit, panel, scene=None, *, membrane_size=(0.
                          f"{contact_radius}, {plane_offset}, {samples}")
     local, planes = _centerlines(fit.surface, _panel_box(surface), float(plane_offset), float(contact_radius), int(samples))
     points = np.concatenate(local)
-    centroid = _centroid(local)
+    centroid = arc_centroid(local)
     angles = _level(points, centroid)
     R = _rotation(*angles)
     h0, rho = initial_height(fit.lam, fit.mu, float(size.min()))

@@ -35,12 +35,10 @@ Conventions and choices
 * Closeness pairs target point T(s, t) with S at the panel box parameters
   (u0 + s (u1 - u0), v0 + t (v1 - v0)) of the extended domain: linear in the
   control points, so closeness and fairness add a constant block to J^T J.
-* Solver "lm": Levenberg-Marquardt in `lax.while_loop` on structured normal
+* Solver: Levenberg-Marquardt in `lax.while_loop` on structured normal
   equations (relation rows by the chain rule through basis matrices, constant
   linear block), Nielsen damping with rotation-invariant Marquardt scaling (one
   scale per control point), stop on relative cost decrease < ``ftol``.
-  Solver "jaxopt": `jaxopt.LevenbergMarquardt` on the stacked residual vector
-  (dense `jacfwd` Jacobian), kept for comparison (benchmarks/weingarten.py).
 * Formulation "aux": the paper's auxiliary unknowns kbar_i = k_i|k_i| per sample
   with the constraints of Sec. 5.2 (sqrt(H*^2 - K*) and sign(kbar_i*) frozen at
   the previous iterate), eliminated per sample by a Schur complement.
@@ -61,78 +59,15 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import nnls
 
-from ..geometry import curvature as _curv
 from ..geometry.bspline import BSplineSurface, basis_matrices, clamped_knots
-from ..geometry.fitting import _thin_plate, closest_points, extend_surface, lsq_surface
+from ..geometry.fitting import closest_points, extend_surface, lsq_surface, thin_plate_gram
+from .weingarten_relation import (DERIVATIVES, RELATIONS, k_abs_k, mean_gaussian, relation_features,
+                                  relation_residual, surface_features)
 
-__all__ = ["WeingartenOptions", "WeingartenFit", "weingarten_fit", "k_abs_k", "relation_residual"]
+__all__ = ["WeingartenOptions", "WeingartenFit", "weingarten_fit"]
 
-RELATIONS = ("quadratic", "linear", "none")
 FORMULATIONS = ("closed", "aux")
-SOLVERS = ("lm", "jaxopt")
-_KEYS = ((1, 0), (0, 1), (2, 0), (1, 1), (0, 2))  # derivatives the curvature needs
 _STATUS = ("running", "converged", "max_iter", "stalled")
-
-
-@jax.jit
-def k_abs_k(H, K):
-    """k1|k1| + k2|k2| from mean and Gaussian curvature, without branching on k.
-
-    With k1,2 = H +- sqrt(H^2 - K): sign(H) (4H^2 - 2K) where K >= 0 and
-    4H sqrt(H^2 - K) where K < 0. Both pieces equal 4H|H| at K = 0 with equal
-    first derivatives; the square root and the sign are guarded with the
-    double-`where` pattern, so value and gradient are finite at umbilics (H^2 = K).
-
-    Args:
-      H: (...) mean curvature, 1/m; K: (...) Gaussian curvature, 1/m^2.
-    Returns:
-      (...) array, 1/m^2.
-    """
-    H, K = jnp.asarray(H, dtype=float), jnp.asarray(K, dtype=float)
-    saddle = K < 0
-    s = jnp.sqrt(jnp.where(saddle, H * H - K, 1.0))  # H^2 - K > 0 where K < 0
-    sign = jnp.where(H == 0, 0.0, jnp.sign(jnp.where(H == 0, 1.0, H)))
-    return jnp.where(saddle, 4.0 * H * s, sign * (4.0 * H * H - 2.0 * K))
-
-
-def _hk(D):
-    """(H, K) (...) from derivatives D (..., 5, 3) in the order of ``_KEYS``."""
-    return _curv.mean_gaussian({k: D[..., i, :] for i, k in enumerate(_KEYS)})
-
-
-def _derivs(C, data):
-    """Surface derivatives (n_W, 5, 3) at the relation samples for control points C (n, 3)."""
-    return jnp.einsum("kin,nd->ikd", data.Dw, C)
-
-
-def _features(D, relation):
-    """(f1, f2) (..., 2), residual = lambda f1 + mu f2 + p: quadratic (kk, 2H), linear (2K, H).
-
-    D: (..., 5, 3) surface derivatives in the order of ``_KEYS``.
-    """
-    H, K = _hk(D)
-    if relation == "linear":
-        return jnp.stack([2.0 * K, H], -1)
-    return jnp.stack([k_abs_k(H, K), 2.0 * H], -1)
-
-
-def relation_residual(surface: BSplineSurface, lam, mu, p, u, v, relation: str = "quadratic"):
-    """Weingarten residual divided by |p| at broadcastable parameters u, v: (...), dimensionless.
-
-    quadratic: (lam (k1|k1| + k2|k2|) + mu (k1 + k2) + p) / |p|;
-    linear: (2 lam K + mu H + p) / |p|. lam in m^2 and mu in m per unit |p|.
-    """
-    if relation not in RELATIONS[:2]:
-        raise ValueError(f"relation: expected one of {RELATIONS[:2]}, found {relation!r}")
-    f = _surface_features(surface, u, v, relation)
-    return (lam * f[..., 0] + mu * f[..., 1] + p) / abs(p)
-
-
-@partial(jax.jit, static_argnames="relation")
-def _surface_features(surface, u, v, relation):
-    """`_features` (..., 2) of a surface at broadcastable parameters (physical units)."""
-    d = surface.derivatives(u, v, 2)
-    return _features(jnp.stack([d[k] for k in _KEYS], -2), relation)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,14 +78,13 @@ class WeingartenOptions:
       relation: "quadratic" (Eq. 6), "linear" (2 lambda K + mu H + p = 0) or
         "none" (plain B-spline extension, no optimisation).
       formulation: "closed" (k|k| closed form) or "aux" (paper's kbar unknowns).
-      solver: "lm" (structured LM in lax.while_loop) or "jaxopt".
       n_ctrl, degree: control net and degrees of the Weingarten surface.
       extension: extension of the target beyond each side of the panel, m;
         None: ``plane_offset + margin`` (0.05 m, a 205 mm panel grows to ~1.5x).
       plane_offset, margin: m, used for the default extension (the section
         planes of the supports sit ``plane_offset`` outside the panel).
       relation_samples: relation sample grid over the extended domain.
-      target_samples: closeness sample grid over the panel.
+      closeness_samples: closeness sample grid over the panel.
       closeness, fairness: dimensionless weights w_c n_c and w_f (relation
         weight w_W = 1 / n_W); fairness multiplies the thin-plate Gram matrix
         normalised to unit mean diagonal.
@@ -162,14 +96,13 @@ class WeingartenOptions:
 
     relation: str = "quadratic"
     formulation: str = "closed"
-    solver: str = "lm"
     n_ctrl: tuple[int, int] = (8, 8)
     degree: tuple[int, int] = (4, 4)
     extension: float | None = None
     plane_offset: float = 0.02
     margin: float = 0.03
     relation_samples: tuple[int, int] = (20, 20)
-    target_samples: tuple[int, int] = (24, 24)
+    closeness_samples: tuple[int, int] = (24, 24)
     closeness: float = 1.0
     fairness: float = 1e-4
     max_iter: int = 100
@@ -179,19 +112,17 @@ class WeingartenOptions:
     fairness_reference: str = "start"
 
     def __post_init__(self):
-        for name, allowed in (("relation", RELATIONS), ("formulation", FORMULATIONS), ("solver", SOLVERS)):
+        for name, allowed in (("relation", RELATIONS), ("formulation", FORMULATIONS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}: expected one of {allowed}, found {getattr(self, name)!r}")
-        if self.solver == "jaxopt" and self.formulation == "aux":
-            raise ValueError("formulation='aux' needs solver='lm' (its constraints change every iteration), found solver='jaxopt'")
         if self.fairness_reference not in ("start", "zero"):
             raise ValueError(f"fairness_reference: expected 'start' or 'zero', found {self.fairness_reference!r}")
-        for name in ("n_ctrl", "degree", "relation_samples", "target_samples"):
+        for name in ("n_ctrl", "degree", "relation_samples", "closeness_samples"):
             object.__setattr__(self, name, tuple(int(k) for k in np.broadcast_to(getattr(self, name), (2,))))
         if any(d < 1 or n < d + 1 for n, d in zip(self.n_ctrl, self.degree)):
             raise ValueError(f"n_ctrl, degree: expected degree >= 1 and n_ctrl >= degree + 1, found {self.n_ctrl}, {self.degree}")
-        if min(self.relation_samples + self.target_samples) < 2:
-            raise ValueError(f"samples: expected >= 2 per direction, found {self.relation_samples}, {self.target_samples}")
+        if min(self.relation_samples + self.closeness_samples) < 2:
+            raise ValueError(f"samples: expected >= 2 per direction, found {self.relation_samples}, {self.closeness_samples}")
         for name in ("plane_offset", "margin", "fairness"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}: expected >= 0, found {getattr(self, name)}")
@@ -257,12 +188,16 @@ class _Data(NamedTuple):
     Bc: jax.Array  # (n_c, n) basis values at the closeness samples
     Y: jax.Array  # (n_c, 3) target points
     R: jax.Array  # (n, n) thin-plate Gram matrix, unit mean diagonal
-    Lf: jax.Array  # (n, n) with Lf^T Lf = R (jaxopt residual rows)
     Hlin: jax.Array  # (3n, 3n) constant J^T J block of closeness + fairness
     blin: jax.Array  # (3n,) its right-hand side: J^T r_lin = Hlin x - blin
     w: jax.Array  # (4,) weights w_W, w_c, w_f, w_aux
     Cref: jax.Array  # (n, 3) reference of the fairness term (the start surface)
     scale: jax.Array  # (2,) coefficient scales s_1, s_2 (scaled units)
+
+
+def _derivs(C, data):
+    """Surface derivatives (n_W, 5, 3) at the relation samples for control points C (n, 3)."""
+    return jnp.einsum("kin,nd->ikd", data.Dw, C)
 
 
 def _tensor(Bu, Bv):
@@ -288,19 +223,17 @@ def _prepare(target: BSplineSurface, opts: WeingartenOptions, law: str):
     g = [np.linspace(0, 1, 4 * n) for n in opts.n_ctrl]
     U, V = np.meshgrid(*g, indexing="ij")
     fit0 = lsq_surface(np.asarray(ext(U, V)).reshape(-1, 3), np.stack([U.ravel(), V.ravel()], 1), knots, opts.degree)
-    s, t = (np.linspace(0, 1, m) for m in opts.target_samples)
+    s, t = (np.linspace(0, 1, m) for m in opts.closeness_samples)
     S, T = np.meshgrid(s, t, indexing="ij")
     Y = np.asarray(target(S, T)).reshape(-1, 3)
     centre = Y.mean(axis=0)
     L = float(np.sqrt(np.mean(np.sum((Y - centre) ** 2, axis=1))))  # RMS radius of the panel, m
     bu = [basis_matrices(knots[i], opts.degree[i], np.linspace(0, 1, opts.relation_samples[i]), 2) for i in range(2)]
-    Dw = np.stack([_tensor(bu[0][a], bu[1][b]) for a, b in _KEYS])
+    Dw = np.stack([_tensor(bu[0][a], bu[1][b]) for a, b in DERIVATIVES])
     Bc = _tensor(*(basis_matrices(knots[i], opts.degree[i], box[2 * i] + x * (box[2 * i + 1] - box[2 * i]), 0)[0]
                    for i, x in enumerate((s, t))))
-    R = _thin_plate(knots, opts.degree)
+    R = thin_plate_gram(knots, opts.degree)
     R = R * len(R) / np.trace(R)
-    ev, evec = np.linalg.eigh(R)
-    Lf = np.sqrt(np.clip(ev, 0, None))[:, None] * evec.T
     w = np.array([1.0 / Dw.shape[1], opts.closeness / len(Bc), opts.fairness, 1.0])
     Yn = (Y - centre) / L
     A = w[1] * Bc.T @ Bc + w[2] * R
@@ -308,7 +241,7 @@ def _prepare(target: BSplineSurface, opts: WeingartenOptions, law: str):
     C0 = (np.asarray(fit0.control_points).reshape(-1, 3) - centre) / L
     Cref = C0 if opts.fairness_reference == "start" else np.zeros_like(C0)
     blin = (w[1] * Bc.T @ Yn + w[2] * R @ Cref).ravel()
-    data = _Data(Dw, Bc, Yn, R, Lf, np.kron(A, eye), blin, w, Cref, np.ones(2))
+    data = _Data(Dw, Bc, Yn, R, np.kron(A, eye), blin, w, Cref, np.ones(2))
     data = jax.tree.map(jnp.asarray, data)
     coef, f0 = _nnls_coefficients(jnp.asarray(C0), data, law)
     data = data._replace(scale=jnp.asarray(1.0 / np.sqrt(np.mean(f0**2, axis=0))))
@@ -372,7 +305,7 @@ def _objective(C, lam, mu, data, relation):
 
 def _relation_rows(C, lam, mu, data, relation):
     D = _derivs(C, data)  # (n_W, 5, 3)
-    f = _features(D, relation)  # (n_W, 2)
+    f = relation_features(D, relation)  # (n_W, 2)
     return lam * f[:, 0] + mu * f[:, 1] - 1.0, f, D
 
 
@@ -394,7 +327,7 @@ def _closed_linearize(x, data, relation):
     n = data.Bc.shape[1]
     C, lam, mu, dc = _unpack(x, n, data.scale)
     r, f, D = _relation_rows(C, lam, mu, data, relation)
-    Jf = jax.vmap(jax.jacrev(partial(_features, relation=relation)))(D)  # (n_W, 2, 5, 3)
+    Jf = jax.vmap(jax.jacrev(partial(relation_features, relation=relation)))(D)  # (n_W, 2, 5, 3)
     gD = lam * Jf[:, 0] + mu * Jf[:, 1]  # dr/dD, (n_W, 5, 3)
     JC = jnp.einsum("ikd,kin->ind", gD, data.Dw).reshape(len(r), 3 * n)  # chain rule through the bases
     sw = jnp.sqrt(data.w[0])
@@ -444,7 +377,7 @@ def _closed_solve(lin, damp, data):
 
 def _aux_features(D):
     """(2H^2 - K, 2H) (..., 2): k_{1,2}^2 = 2H^2 - K +- 2H sqrt(H^2 - K)."""
-    H, K = _hk(D)
+    H, K = mean_gaussian(D)
     return jnp.stack([2.0 * H * H - K, 2.0 * H], -1)
 
 
@@ -477,7 +410,7 @@ def _freeze(x, data):
     """(s*, sigma*) at x: sqrt(H^2 - K) of the surface (guarded) and the signs of kbar."""
     n, nw = data.Bc.shape[1], data.Dw.shape[1]
     D = _derivs(x[: 3 * n].reshape(n, 3), data)
-    H, K = _hk(D)
+    H, K = mean_gaussian(D)
     kb = x[3 * n + 2:].reshape(nw, 2)
     return jnp.sqrt(jnp.maximum(H * H - K, 0.0)), jnp.where(kb >= 0, 1.0, -1.0)
 
@@ -561,39 +494,22 @@ def _lm(x0, data, ftol, gtol, *, relation, formulation, max_iter):
     return x, lin.cost, it, status
 
 
-def _residual_vector(x, data, relation):
-    """Stacked weighted residuals (jaxopt): relation, closeness (3 n_c), fairness (3 n)."""
-    n = data.Bc.shape[1]
-    C, lam, mu, _ = _unpack(x, n, data.scale)
-    r = _relation_rows(C, lam, mu, data, relation)[0]
-    w = jnp.sqrt(data.w)
-    return jnp.concatenate([w[0] * r, w[1] * (data.Bc @ C - data.Y).ravel(), w[2] * (data.Lf @ (C - data.Cref)).ravel()])
-
-
-@partial(jax.jit, static_argnames=("relation", "max_iter"))
-def _jaxopt(x0, data, ftol, gtol, *, relation, max_iter):
-    import jaxopt
-
-    solver = jaxopt.LevenbergMarquardt(partial(_residual_vector, data=data, relation=relation), maxiter=max_iter,
-                                       tol=gtol, materialize_jac=True, solver="cholesky", implicit_diff=False)
-    x, state = solver.run(x0)
-    return x, state.value, state.iter_num, jnp.where(state.iter_num < max_iter, 1, 2)
-
-
-_COMPILED: dict = {}
+COMPILED_SOLVERS: dict = {}
+"""The AOT-compiled LM solvers, keyed on (formulation, relation, max_iter, argument shapes and
+dtypes): compiled once per key, so that ``WeingartenFit.compile_s`` is 0 on a repeat;
+``COMPILED_SOLVERS.clear()`` forgets them."""
 
 
 def _compiled(opts: WeingartenOptions, args):
-    """AOT-compiled solver for these options and shapes, cached; (executable, compile seconds)."""
-    static = dict(relation=opts.relation, max_iter=opts.max_iter)
-    fn = _jaxopt if opts.solver == "jaxopt" else partial(_lm, formulation=opts.formulation)
-    key = (opts.solver, opts.formulation, opts.relation, opts.max_iter,
-           tuple((a.shape, a.dtype) for a in jax.tree.leaves(args)))
-    if key in _COMPILED:
-        return _COMPILED[key], 0.0
+    """AOT-compiled solver for these options and shapes, cached in :data:`COMPILED_SOLVERS`;
+    (executable, compile seconds)."""
+    key = (opts.formulation, opts.relation, opts.max_iter, tuple((a.shape, a.dtype) for a in jax.tree.leaves(args)))
+    if key in COMPILED_SOLVERS:
+        return COMPILED_SOLVERS[key], 0.0
     t = time.perf_counter()
-    exe = jax.jit(partial(fn, **static)).lower(*args).compile()
-    _COMPILED[key] = exe
+    fn = partial(_lm, formulation=opts.formulation, relation=opts.relation, max_iter=opts.max_iter)
+    exe = jax.jit(fn).lower(*args).compile()
+    COMPILED_SOLVERS[key] = exe
     return exe, time.perf_counter() - t
 
 
@@ -641,7 +557,7 @@ def weingarten_fit(panel, options: WeingartenOptions | None = None) -> Weingarte
 def _kbar(C, data):
     """(n_W, 2) k_i |k_i| of the surface with control points C (scaled units)."""
     D = _derivs(C, data)
-    H, K = _hk(D)
+    H, K = mean_gaussian(D)
     s = jnp.sqrt(jnp.maximum(H * H - K, 0.0))
     k = jnp.stack([H + s, H - s], 1)
     return k * jnp.abs(k)
@@ -652,7 +568,7 @@ def _summarise(target, surface, box, lam, mu, data, C, L, opts, law, iterations,
     g = np.linspace(0, 1, 41)
     S, T = np.meshgrid(g, g, indexing="ij")
     lam, mu = lam * L**2, mu * L  # physical units (per unit |p|)
-    f = np.asarray(_surface_features(surface, S, T, law)).reshape(-1, 2)
+    f = np.asarray(surface_features(surface, S, T, law)).reshape(-1, 2)
     r = lam * f[:, 0] + mu * f[:, 1] - 1.0
     terms = np.array([lam * np.sqrt(np.mean(f[:, 0] ** 2)), mu * np.sqrt(np.mean(f[:, 1] ** 2)), 1.0])
     shares = terms / terms.sum()

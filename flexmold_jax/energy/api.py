@@ -6,23 +6,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..material import Material
-from ..mesh import Mesh
+from ..mesh import Mesh, MeshCache
 from .element_hessian import element_hessians_blocked
 from .hessian import assemble, hessian_pattern
 from .blocked import energy_and_gradient_blocked
 from .shell import ShellParams, Topology, energy_parts_flat, terms_for
 
-__all__ = ["energy_parts", "energy_gradient", "energy_hessian", "shell_params", "topology"]
+__all__ = ["energy_parts", "energy_gradient", "energy_hessian", "shell_params", "topology", "flat_positions",
+           "hessian_values", "TOPOLOGY_CACHE"]
 
 _parts = jax.jit(energy_parts_flat, static_argnames="terms")
 
+TOPOLOGY_CACHE = MeshCache("device topology")
+"""The :class:`Topology` of each mesh, built once (key ``"topology"``); ``TOPOLOGY_CACHE.clear()`` drops them."""
+
 
 def topology(mesh: Mesh) -> Topology:
-    """Device copy of the mesh connectivity (memoised on the mesh)."""
-    memo = mesh.__dict__.setdefault("_memo", {})
-    if "topology" not in memo:
-        memo["topology"] = Topology.of(mesh)
-    return memo["topology"]
+    """Device copy of the mesh connectivity (cached per mesh in :data:`TOPOLOGY_CACHE`)."""
+    return TOPOLOGY_CACHE.get(mesh, "topology", lambda: Topology.of(mesh))
 
 
 def shell_params(mesh: Mesh, material: Material, p=0.0, g=9.81, V_rest=None, load=None) -> ShellParams:
@@ -37,7 +38,10 @@ def shell_params(mesh: Mesh, material: Material, p=0.0, g=9.81, V_rest=None, loa
                        None if load is None else f64(load))
 
 
-def _flat(mesh: Mesh, V):
+def flat_positions(mesh: Mesh, V):
+    """Positions V (n, 3) or (3n,), m, as a flat (3n,) float64 JAX array [x0, y0, z0, x1, ...].
+
+    Concrete inputs are checked (shape, finiteness; ValueError); traced ones pass as they are."""
     if not isinstance(V, jax.core.Tracer):
         V = np.asarray(V, dtype=np.float64)
         if V.shape not in ((mesh.n_vertices, 3), (3 * mesh.n_vertices,)):
@@ -63,18 +67,20 @@ def energy_parts(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: b
         (0-d JAX arrays; absent terms are exactly 0 and never computed).
     """
     params = shell_params(mesh, material, p, g)
-    return _parts(_flat(mesh, V), params, topology(mesh), terms_for(params.material, p, g, bending))
+    return _parts(flat_positions(mesh, V), params, topology(mesh), terms_for(params.material, p, g, bending))
 
 
 def energy_gradient(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending: bool = True):
     """Gradient of the total energy, (3n,) N (flattened [x0, y0, z0, x1, ...]); in blocks of faces
     (:mod:`.blocked`), so a new mesh compiles only small programs."""
     params = shell_params(mesh, material, p, g)
-    return energy_and_gradient_blocked(_flat(mesh, V), params, topology(mesh),
+    return energy_and_gradient_blocked(flat_positions(mesh, V), params, topology(mesh),
                                        terms_for(params.material, p, g, bending))[1]
 
 
-def _hess_vals(x, params, topo, scatter, terms, project, nnz):
+def hessian_values(x, params, topo, scatter, terms, project, nnz):
+    """(nnz,) values of the full Hessian pattern (``scatter``, ``nnz`` from :func:`hessian_pattern`) at
+    flat positions x (3n,), N/m; element Hessians projected to PSD first with ``project``."""
     return assemble(element_hessians_blocked(x, params, topo, terms, project=project), scatter, nnz)
 
 
@@ -89,6 +95,6 @@ def energy_hessian(mesh: Mesh, material: Material, V, p=0.0, g=9.81, *, bending:
     params = shell_params(mesh, material, p, g)
     terms = terms_for(params.material, p, g, bending)
     pat = hessian_pattern(mesh, terms.bending)
-    vals = _hess_vals(_flat(mesh, V), params, topology(mesh), jnp.asarray(pat.scatter), terms,
+    vals = hessian_values(flat_positions(mesh, V), params, topology(mesh), jnp.asarray(pat.scatter), terms,
                       project, pat.nnz)
     return pat.to_scipy(vals)

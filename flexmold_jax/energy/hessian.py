@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
-from ..mesh import Mesh
+from ..mesh import Mesh, MeshCache
 from .shell import ShellParams, Terms, Topology, element_positions, face_energy, rest_geometry
 
-__all__ = ["HessianPattern", "hessian_pattern", "element_hessians", "assemble", "project_psd"]
+__all__ = ["HessianPattern", "hessian_pattern", "element_hessians", "assemble", "project_psd", "PATTERN_CACHE"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,19 +47,24 @@ class HessianPattern:
         return sp.csr_matrix((np.asarray(vals), (self.rows, self.cols)), shape=(self.n_dof, self.n_dof))
 
 
+PATTERN_CACHE = MeshCache("Hessian patterns")
+"""The :class:`HessianPattern` of each mesh, per bending flag (key ``("hessian_pattern", bending)``);
+``PATTERN_CACHE.clear()`` drops them."""
+
+
 def hessian_pattern(mesh: Mesh, bending: bool = True) -> HessianPattern:
-    """The pattern for ``mesh`` (memoised on the mesh object; built once)."""
-    key = ("hessian_pattern", bool(bending))
-    cache = mesh.__dict__.setdefault("_memo", {})
-    if key not in cache:
-        idx = mesh.stencil if bending else mesh.F
-        dofs = (3 * idx[:, :, None] + np.arange(3)).reshape(idx.shape[0], -1).astype(np.int64)  # (m, 3k)
-        n_dof = 3 * mesh.n_vertices
-        keys = (dofs[:, :, None] * n_dof + dofs[:, None, :]).ravel()
-        uniq, inverse = np.unique(keys, return_inverse=True)
-        cache[key] = HessianPattern(n_dof, (uniq // n_dof).astype(np.int32),
-                                    (uniq % n_dof).astype(np.int32), inverse.astype(np.int32))
-    return cache[key]
+    """The pattern for ``mesh`` (built once per mesh and bending flag, cached in :data:`PATTERN_CACHE`)."""
+    return PATTERN_CACHE.get(mesh, ("hessian_pattern", bool(bending)), lambda: _build_pattern(mesh, bending))
+
+
+def _build_pattern(mesh: Mesh, bending: bool) -> HessianPattern:
+    idx = mesh.stencil if bending else mesh.F
+    dofs = (3 * idx[:, :, None] + np.arange(3)).reshape(idx.shape[0], -1).astype(np.int64)  # (m, 3k)
+    n_dof = 3 * mesh.n_vertices
+    keys = (dofs[:, :, None] * n_dof + dofs[:, None, :]).ravel()
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    return HessianPattern(n_dof, (uniq // n_dof).astype(np.int32),
+                          (uniq % n_dof).astype(np.int32), inverse.astype(np.int32))
 
 
 def project_psd(H):

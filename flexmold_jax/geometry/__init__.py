@@ -1,4 +1,4 @@
-"""Geometry: B-spline curves and surfaces, curvature, fitting, panel library, mesh I/O.
+"""Geometry: B-spline curves and surfaces, curvature, fitting, polylines, panel library, mesh I/O.
 
 Conventions (see docs/geometry.md): metres, y up, float64; parameter domain
 [0, 1] / [0, 1]^2; unit normal = normalised S_u x S_v (panels: +y); curvature
@@ -15,10 +15,12 @@ from .fitting import (
     fit_surface,
     lsq_surface,
     plane_parameters,
+    thin_plate_gram,
     triangulate,
 )
 from .io import load_panel, read_curve, read_mesh, read_surface, write_curve, write_mesh, write_surface
 from .panels import Panel
+from .polyline import PolylinePoint, closest_on_polyline, closest_on_segments, segment_feet
 
 __all__ = [
     "BSplineCurve",
@@ -38,7 +40,12 @@ __all__ = [
     "fit_surface",
     "lsq_surface",
     "plane_parameters",
+    "thin_plate_gram",
     "triangulate",
+    "PolylinePoint",
+    "closest_on_polyline",
+    "closest_on_segments",
+    "segment_feet",
     "load_panel",
     "read_curve",
     "read_mesh",

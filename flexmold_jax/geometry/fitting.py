@@ -27,6 +27,7 @@ __all__ = [
     "SurfaceFit",
     "CurveFit",
     "plane_parameters",
+    "thin_plate_gram",
     "lsq_surface",
     "fit_surface",
     "fit_curve",
@@ -92,13 +93,21 @@ def lsq_surface(points, params, knots, degree, fairness: float = 0.0) -> BSpline
       points: (m, 3); params: (m, 2) in [0, 1]^2 (outside: extrapolation);
       knots: (knots_u, knots_v); degree: (p, q).
     """
-    R = _thin_plate(knots, degree) if fairness > 0 else None
+    R = thin_plate_gram(knots, degree) if fairness > 0 else None
     C = _solve(_design(knots, degree, np.asarray(params, dtype=float)), np.asarray(points, dtype=float), R, fairness)
     n_ctrl = tuple(len(knots[i]) - degree[i] - 1 for i in range(2))
     return BSplineSurface(C.reshape(n_ctrl + (3,)), tuple(degree), tuple(knots))
 
 
-def _thin_plate(knots, degree):
+def thin_plate_gram(knots, degree) -> np.ndarray:
+    """Thin-plate energy Gram matrix R (n, n) of the tensor-product basis, n = n_u n_v.
+
+    For control points C (n, d) of a surface on [0, 1]^2, ``sum_d C_d^T R C_d`` is
+    ``int (S_uu^2 + 2 S_uv^2 + S_vv^2) du dv`` (exact quadrature).
+
+    Args:
+      knots: (knots_u, knots_v); degree: (p, q).
+    """
     G = [[_gram(knots[i], degree[i], k) for k in range(3)] for i in range(2)]
     return np.kron(G[0][2], G[1][0]) + 2 * np.kron(G[0][1], G[1][1]) + np.kron(G[0][0], G[1][2])
 

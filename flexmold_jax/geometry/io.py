@@ -4,8 +4,9 @@ Formats (chosen by file suffix):
 
 * Meshes through meshio: ``.obj``, ``.ply``, ``.stl``, ``.vtu``, ``.vtk``
   (triangles; quads are split). Point data is kept for ``.vtu``/``.vtk`` and
-  ``.ply`` (vector data as ``name_0``, ``name_1``, ... columns in PLY); OBJ and
-  STL store geometry only.
+  ``.ply`` (vector data as ``name_0``, ``name_1``, ... columns in PLY; bool
+  arrays as uint8, other dtypes as given); OBJ and STL store geometry only.
+  Meshes are written atomically (:class:`atomic_path`).
 * Control points: ``.json`` / ``.npz`` with keys
 
   - surface: ``type = "bspline_surface"``, ``degree = [p, q]``,
@@ -23,6 +24,8 @@ from __future__ import annotations
 import contextlib
 import io as _io
 import json
+import os
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -36,6 +39,7 @@ from .panels import Panel
 
 __all__ = [
     "MESH_FORMATS",
+    "atomic_path",
     "read_mesh",
     "write_mesh",
     "write_surface",
@@ -48,6 +52,29 @@ __all__ = [
 MESH_FORMATS = {".obj": "obj", ".ply": "ply", ".stl": "stl", ".vtu": "vtu", ".vtk": "vtk"}
 _CONTROL = (".json", ".npz", ".3dm")
 _POINT_DATA = {"vtu", "vtk", "ply"}
+
+
+class atomic_path:
+    """Context manager yielding a temporary path in the folder of ``path`` that replaces ``path``
+    (``os.replace``) when the block succeeds and is deleted when it raises, so a crash never
+    leaves a half-written file. Creates the folder."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __enter__(self) -> Path:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=self.path.suffix, dir=self.path.parent)
+        os.close(fd)
+        self.tmp = Path(tmp)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            os.replace(self.tmp, self.path)
+        else:
+            self.tmp.unlink(missing_ok=True)
+        return False
 
 
 def _suffix(path, allowed, what):
@@ -91,22 +118,36 @@ def read_mesh(path):
     return points, tri, {k: np.asarray(v, dtype=float) for k, v in mesh.point_data.items()}  # native byte order
 
 
-def write_mesh(path, points, triangles, point_data=None):
-    """Write a triangle mesh (points (n, 3), triangles (m, 3)); see module docstring for point data."""
+def write_mesh(path, points, triangles, point_data=None) -> Path:
+    """Write a triangle mesh atomically; the format follows the suffix (``MESH_FORMATS``).
+
+    Args:
+        path: output file.
+        points: (n, 3) vertex positions, m.
+        triangles: (m, 3) vertex indices.
+        point_data: name -> (n,) or (n, k) array. Kept for VTU/VTK (as given, bool as uint8)
+            and PLY (the same, an (n, k) array as k columns ``name_0`` ... ``name_{k-1}``);
+            OBJ and STL store geometry only.
+
+    Returns:
+        ``Path(path)``.
+    """
     path = Path(path)
     fmt = MESH_FORMATS[_suffix(path, MESH_FORMATS, "mesh")]
     data = {}
     if fmt in _POINT_DATA:
         for key, val in (point_data or {}).items():
-            val = np.asarray(val, dtype=float)
+            val = np.asarray(val)
+            val = val.astype(np.uint8) if val.dtype == bool else val
             if fmt == "ply" and val.ndim == 2:
                 data.update({f"{key}_{i}": val[:, i] for i in range(val.shape[1])})
             else:
                 data[key] = val
     mesh = meshio.Mesh(np.asarray(points, float), [("triangle", np.asarray(triangles, np.int32))], point_data=data)
-    with warnings.catch_warnings():
+    with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        meshio.write(path, mesh, file_format=fmt)
+        meshio.write(tmp, mesh, file_format=fmt)
+    return path
 
 
 # --- control-point formats -------------------------------------------------------------

@@ -6,7 +6,8 @@ put on the pipe surface and becomes pinned (Dirichlet: it sticks, no slip) from
 then on: where its path over the load step first touched the pipe
 (``contact.projection = "path"``, the default), or at its radial projection
 (``"radial"``, the paper's literal step-and-project). Distances are exact
-point-segment distances to the centerline polylines, vectorised in JAX.
+point-segment distances to the centerline polylines, vectorised in JAX
+(:func:`~flexmold_jax.geometry.polyline.segment_feet`).
 """
 from __future__ import annotations
 
@@ -16,17 +17,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..geometry.polyline import segment_feet
+
 __all__ = ["segment_distances", "Projection", "project_to_pipes", "first_touch"]
 
 
 @jax.jit
 def _closest_on_segments(X, A, B):
     """X (n, 3), segments A, B (S, 3) -> distance (n,), closest point (n, 3), segment (n,)."""
-    AB = B - A  # (S, 3)
-    t = jnp.einsum("nsk,sk->ns", X[:, None, :] - A[None], AB) / jnp.sum(AB * AB, axis=1)
-    t = jnp.clip(t, 0.0, 1.0)
-    C = A[None] + t[..., None] * AB[None]  # (n, S, 3)
-    d2 = jnp.sum((X[:, None, :] - C) ** 2, axis=2)
+    _, C, d2 = segment_feet(X, A, B, jnp)  # (n, S, 3), (n, S)
     s = jnp.argmin(d2, axis=1)
     s2 = jnp.argmin(jnp.where(jnp.arange(d2.shape[1])[None] == s[:, None], jnp.inf, d2), axis=1)
     c = jnp.take_along_axis(C, s[:, None, None], axis=1)[:, 0]

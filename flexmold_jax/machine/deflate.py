@@ -2,10 +2,11 @@
 
 :func:`deflate` follows the machine's own schedule (Sec. 4.1, Fig. 5): inflate
 (p > 0) until the membrane clears every support, then lower the pressure in
-steps with contact active. Three ways to stop: (a) at a given pressure p,
-(b) at the optimal pressure p* for a target (Eq. 11, :mod:`.pressure`),
-(c) in sensor mode, as the real machine is controlled, when the membrane height
+steps with contact active. Two ways to stop: (a) at a given pressure p, or
+(b) in sensor mode, as the real machine is controlled, when the membrane height
 at a sensor point reaches a given value (the pressure that does it is reported).
+The optimal pressure p* for a target (Eq. 11) is the design's:
+:func:`flexmold_jax.design.optimal_pressure`.
 """
 from __future__ import annotations
 
@@ -282,7 +283,7 @@ class MachineRun:
                                None if self.history is None else tuple(self.history))
 
 
-def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, target=None, *,
+def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, *,
             progress: bool = False, record: bool = False) -> DeflationResult:
     """Run the machine: inflate, then deflate onto the supports.
 
@@ -291,23 +292,18 @@ def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, target=No
         p: final pressure, Pa (default ``scene.pressure``).
         sensor: a :class:`Sensor`: deflate until the membrane height there
             reaches ``sensor.height`` (the reported pressure is the one that does it).
-        target: a :class:`~flexmold_jax.machine.Target`: deflate to the optimal
-            pressure p* for it (Eq. 11; see :func:`~flexmold_jax.machine.optimal_pressure`).
         progress: tqdm bar over load steps.
         record: keep the contact history (``DeflationResult.history``) for
-            :func:`~flexmold_jax.machine.history.support_tangent` (modes a and b).
+            :func:`~flexmold_jax.machine.history.support_tangent` (mode a).
 
     Returns:
         :class:`DeflationResult`. Raises :class:`DeflationError` when the
         supports cannot be cleared or a step cannot be solved.
     """
-    if sum(v is not None for v in (p, sensor, target)) > 1:
-        raise ValueError("give at most one of p, sensor, target")
+    if p is not None and sensor is not None:
+        raise ValueError("give at most one of p and sensor")
     if record and sensor is not None:
         raise ValueError("record=True is not supported in sensor mode (its bisection rewinds the contact history)")
-    if target is not None:
-        from .pressure import optimal_pressure
-        return optimal_pressure(scene, target, progress=progress, record=record).deflation
     t0 = time.perf_counter()
     run = MachineRun(scene, progress, record)
     sol, p_inf = run.inflate()

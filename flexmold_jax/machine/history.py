@@ -29,9 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..energy.hessian import hessian_pattern
+from ..geometry.polyline import segment_feet
 from ..solve.equilibrium import EquilibriumContext
-from ..solve.sensitivity import _full_hessian_values
 from .deflate import DeflationResult, MachineRun
 from .scene import MachineScene
 
@@ -51,9 +50,8 @@ def support_nodes(scene: MachineScene):
 
 
 def _foot(P, A, B):
-    AB = B - A
-    t = jnp.clip(jnp.dot(P - A, AB) / jnp.dot(AB, AB), 0.0, 1.0)
-    return A + t * AB
+    """The closest point (3,) to P (3,) on the segment A-B (traceable)."""
+    return segment_feet(P[None], A[None], B[None], jnp)[1][0, 0]
 
 
 def _radial(P, A, B, R):
@@ -96,7 +94,6 @@ class _Tangents:
     def __init__(self, scene: MachineScene, T):
         self.run, self.T = MachineRun(scene), T  # the parameters and terms the deflation solved with
         self.mesh = scene.mesh
-        self.pattern = hessian_pattern(self.mesh, scene.bending)
 
     def __call__(self, x, p, pinned) -> np.ndarray:
         n, K = self.mesh.n_vertices, self.T.shape[2]
@@ -106,7 +103,7 @@ class _Tangents:
         if not np.any(Tp):
             return out  # nothing stuck yet: the state does not depend on the boards
         ctx = EquilibriumContext(self.mesh, self.run.terms, np.asarray(pinned), self.run.params(p), np.reshape(x, -1))
-        H = self.pattern.to_scipy(_full_hessian_values(ctx, self.pattern))
+        H = ctx.full_hessian()
         rhs = -(H[ctx.free_dofs][:, ctx.pin_dofs] @ Tp)
         out.reshape(3 * n, K)[ctx.free_dofs] = np.asarray(ctx.solve(jnp.asarray(rhs)))
         return out

@@ -37,7 +37,7 @@ from ..material import Material
 from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid
 
 __all__ = ["MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig", "MachineScene",
-           "load_scene", "default_scene", "square_supports"]
+           "default_scene", "square_supports"]
 
 
 def _require(ok: bool, message: str):
@@ -246,22 +246,18 @@ class ContactConfig:
             membrane by about f / (E h) ~ 3e-8 m at 1e-4 N, far below what
             changes a contact decision.
         reuse_factor: carry the Cholesky factor across the loop's Newton solves
-            (chord steps while they contract the residual 4x, a new factorisation
+            (chord steps while they contract the residual, a new factorisation
             otherwise; :class:`~flexmold_jax.solve.FactorReuse`). The default scene
-            then deflates in 140 s instead of 241 s, to the same contacts and
-            within 4e-8 m (``docs/machine.md``). Off by default: the inverse design
-            of the reachable test target amplifies those 4e-8 m into a different
-            design (session 5: verification at the design pose 1.39 mm instead of
-            < 0.75 mm; session 6, with a 1 mm trust radius: 0.121 mm instead of 0.051 mm).
-        exact_pins: with ``reuse_factor``, hold the DOFs pinned since the carried factor was made
-            fixed exactly in its chord steps (``FactorReuse.pin_exactly``): far fewer
-            factorisations (TP4's verification: 60 instead of 150), another path. Off by
-            default: on the coarse test mesh it moves a group of contacts to the next load step.
+            deflates in about 60 % of the time, to the same contacts and within
+            4e-8 m (``docs/machine.md``). False: every Newton step factors anew.
+        exact_pins: with ``reuse_factor``, hold the DOFs pinned since the carried factor
+            was made fixed exactly in its chord steps (``FactorReuse.pin_exactly``): far
+            fewer factorisations (TP4's verification: 60 instead of 150).
         chord_contraction: with ``reuse_factor``, keep the carried factor while a chord step
             cuts the residual to at most this share of what it was (``FactorReuse.contraction``);
-            a step that does less factors anew. TP4's verification deflation with exact pins
-            (session 17, ``docs/machine.md``): 0.1: 145 factorisations, 160 s; 0.25 (the
-            default): 64, 105 s; 0.5: 29, 86 s; the membranes agree to 4e-8 m.
+            a step that does less factors anew. TP4's verification deflation: 0.1: 145
+            factorisations, 160 s; 0.25: 64, 105 s; 0.5 (the default): 29, 86 s; the
+            membranes agree to 4e-8 m (``docs/machine.md``).
     """
 
     test: Literal["edge", "vertex"] = "edge"
@@ -269,9 +265,9 @@ class ContactConfig:
     tolerance: float = 0.0
     max_rounds: int = 60
     loose_tol: float = 1e-4
-    reuse_factor: bool = False
-    exact_pins: bool = False
-    chord_contraction: float = 0.25
+    reuse_factor: bool = True
+    exact_pins: bool = True
+    chord_contraction: float = 0.5
 
     def __post_init__(self):
         _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,
@@ -282,7 +278,7 @@ class ContactConfig:
 
 @dataclass(frozen=True)
 class MachineScene:
-    """A complete machine set-up (loadable from TOML with :func:`load_scene`).
+    """A complete machine set-up (loadable from TOML with :func:`flexmold_jax.config.load_scene`).
 
     Attributes:
         supports: the support boards (typically four).
@@ -414,28 +410,3 @@ def default_scene(**overrides) -> MachineScene:
     kw = dict(supports=square_supports(), membrane=MembraneConfig())
     kw.update(overrides)
     return MachineScene(**kw)
-
-
-def load_scene(path) -> MachineScene:
-    """Read a :class:`MachineScene` from TOML (unknown keys and bad values are errors).
-
-    Supports are given as ``[[supports]]`` tables with ``points = [[x, y, z], ...]``
-    and optional ``radius``; or leave ``supports`` out and give ``[square]`` with
-    the keywords of :func:`square_supports`.
-    """
-    from pathlib import Path
-
-    from ..config import ConfigError, from_dict, read_toml
-
-    path = Path(path)
-    data = read_toml(path)
-    square = data.pop("square", None)
-    if square is not None:
-        if "supports" in data:
-            raise ConfigError(f"{path.name}: give either [square] or [[supports]], not both")
-        try:
-            data["supports"] = [dict(points=[list(p) for p in s.points], radius=s.radius)
-                                for s in square_supports(**square)]
-        except TypeError as err:
-            raise ConfigError(f"{path.name}.square: {err}") from None
-    return from_dict(MachineScene, data, where=path.name)

@@ -2,5 +2,9 @@
 from .equilibrium import EquilibriumContext, solve_equilibrium
 from .linear import METHODS, NotPositiveDefinite, solve_general, solve_spd
 from .newton import FactorReuse, FreeSystem, NewtonOptions, free_system, newton_solve
-from .solution import EquilibriumError, Solution, Status
 from .sensitivity import design_dofs, sensitivity_matrix
+from .solution import EquilibriumError, Solution, Status
+
+__all__ = ["EquilibriumContext", "solve_equilibrium", "METHODS", "NotPositiveDefinite", "solve_general", "solve_spd",
+           "FactorReuse", "FreeSystem", "NewtonOptions", "free_system", "newton_solve", "design_dofs",
+           "sensitivity_matrix", "EquilibriumError", "Solution", "Status"]

@@ -23,21 +23,22 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, replace
-from functools import partial
+from functools import cached_property, partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.sparse as sp
 from jax.custom_derivatives import SymbolicZero
 
-from ..energy.api import _flat, shell_params, topology
+from ..energy.api import flat_positions, hessian_values, shell_params, topology
 from ..energy.blocked import energy_and_gradient_blocked
 from ..energy.shell import ShellParams, Terms, terms_for
 from ..energy.hessian import hessian_pattern
 from ..material import Material
 from ..mesh import Mesh
-from .linear import NotPositiveDefinite, full_from_upper, solve_spd, symmetric_matvec, _cholmod, _klu
-from .newton import FactorReuse, NewtonOptions, _system, _system_hessian, newton_solve
+from .linear import NotPositiveDefinite, cholmod_solve, full_from_upper, klu_solve, solve_spd, symmetric_matvec
+from .newton import FactorReuse, NewtonOptions, newton_solve, newton_system, system_hessian
 from .solution import EquilibriumError, Solution
 
 __all__ = ["solve_equilibrium", "EquilibriumContext"]
@@ -45,7 +46,13 @@ __all__ = ["solve_equilibrium", "EquilibriumContext"]
 
 @dataclass(frozen=True, eq=False)
 class EquilibriumContext:
-    """Static data of one equilibrium problem (mesh, terms, pinned set) and its kernels' inputs."""
+    """Static data of one equilibrium problem (mesh, terms, pinned set) and its kernels' inputs.
+
+    What is derived from it at the solution is computed on first use and then kept on the
+    context (``functools.cached_property``): :attr:`hessian` (the exact free Hessian),
+    :attr:`stable` (whether it is positive definite) and :attr:`hessian_full` (its mirrored COO
+    for LU). A context belongs to one solution, so these never go stale.
+    """
 
     mesh: Mesh
     terms: Terms
@@ -61,37 +68,53 @@ class EquilibriumContext:
     def free_dofs(self) -> np.ndarray:
         return np.nonzero(~np.repeat(self.pinned, 3))[0]
 
-    def free_hessian(self):
+    @cached_property
+    def hessian(self) -> tuple:
         """Exact free-free Hessian at the solution: (Ai, Aj, Ax) upper-triangle COO (device arrays).
 
         The system (pattern and scatter map) is the one the Newton solve of this pinned set
-        built with ``system="free"`` (memoised on the mesh), so it is not rebuilt here."""
-        memo = self.__dict__.setdefault("_memo", {})
-        if "H" not in memo:
-            sys, src, dst, Ai, Aj = self._free_system()
-            if sys.free.size != self.free_dofs.size:
-                raise ValueError("a free vertex that is in no element has no stiffness: pin it")
-            Ax = _system_hessian(jnp.asarray(self.x), self.params, topology(self.mesh), src, dst, self.terms,
-                                 False, sys.sel.size)
-            memo["H"] = (Ai, Aj, Ax)
-        return memo["H"]
+        built with ``system="free"`` (cached per mesh), so it is not rebuilt here."""
+        sys, src, dst, Ai, Aj = self._free_system()
+        if sys.free.size != self.free_dofs.size:
+            raise ValueError("a free vertex that is in no element has no stiffness: pin it")
+        Ax = system_hessian(jnp.asarray(self.x), self.params, topology(self.mesh), src, dst, self.terms,
+                            False, sys.sel.size)
+        return Ai, Aj, Ax
+
+    def free_hessian(self):
+        """:attr:`hessian`: (Ai, Aj, Ax) of the exact free-free Hessian at the solution."""
+        return self.hessian
+
+    def full_hessian(self) -> sp.csr_matrix:
+        """Exact Hessian of every DOF (3n, 3n) at the solution, scipy CSR, N/m (not cached)."""
+        pat = hessian_pattern(self.mesh, self.terms.bending)
+        return pat.to_scipy(hessian_values(jnp.asarray(self.x), self.params, topology(self.mesh),
+                                           jnp.asarray(pat.scatter), self.terms, False, pat.nnz))
 
     def _free_system(self):
-        """(FreeSystem, src, dst, Ai, Aj) of this pinned set, as Newton's ``system="free"`` (memoised on the mesh)."""
+        """(FreeSystem, src, dst, Ai, Aj) of this pinned set, as Newton's ``system="free"`` (cached per mesh)."""
         pat = hessian_pattern(self.mesh, self.terms.bending)
-        return _system(self.mesh, pat, self.terms.bending, np.repeat(self.pinned, 3), "free")
+        return newton_system(self.mesh, pat, self.terms.bending, np.repeat(self.pinned, 3), "free")
+
+    @cached_property
+    def stable(self) -> bool:
+        """Whether the exact free Hessian is positive definite (factored once; the factor stays in
+        sparsax's cache for the derivative solves)."""
+        Ai, Aj, Ax = self.hessian
+        try:
+            solve_spd(Ai, Aj, Ax, jnp.ones(int(self.free_dofs.size)))
+            return True
+        except NotPositiveDefinite:
+            return False
 
     def check_stability(self) -> bool:
-        """Factor the exact free Hessian once (the factor stays cached for derivatives)."""
-        memo = self.__dict__.setdefault("_memo", {})
-        if "stable" not in memo:
-            Ai, Aj, Ax = self.free_hessian()
-            try:
-                solve_spd(Ai, Aj, Ax, jnp.ones(int(self.free_dofs.size)))
-                memo["stable"] = True
-            except NotPositiveDefinite:
-                memo["stable"] = False
-        return memo["stable"]
+        """:attr:`stable`: factor the exact free Hessian once (the factor stays cached for derivatives)."""
+        return self.stable
+
+    @cached_property
+    def hessian_full(self) -> tuple:
+        """The exact free Hessian as mirrored (full) COO for KLU, built on the host once."""
+        return full_from_upper(*self.hessian)
 
     def carry(self, reuse: FactorReuse) -> bool:
         """Make the exact free Hessian at this solution the carried factor of ``reuse`` (when it
@@ -101,21 +124,19 @@ class EquilibriumContext:
         if not self.check_stability():
             return False
         sys = self._free_system()[0]
-        reuse.carry(self.free_hessian()[2], sys, np.zeros(sys.free.size, bool))
+        reuse.carry(self.hessian[2], sys, np.zeros(sys.free.size, bool))
         return True
 
     def solve(self, b):
         """H_ff^{-1} b with the exact Hessian: Cholesky if stable, else LU (traceable in b)."""
-        Ai, Aj, Ax = self.free_hessian()
-        if self.check_stability():
-            return _cholmod(Ai, Aj, Ax, b)
-        memo = self.__dict__["_memo"]
-        if "full" not in memo:  # mirrored COO for KLU, built on the host once
-            memo["full"] = full_from_upper(Ai, Aj, Ax)
-        return _klu(*memo["full"], b)
+        Ai, Aj, Ax = self.hessian
+        if self.stable:
+            return cholmod_solve(Ai, Aj, Ax, b)
+        return klu_solve(*self.hessian_full, b)
 
     def matvec(self, v):
-        Ai, Aj, Ax = self.free_hessian()
+        """H_ff v with the exact Hessian (traceable in v)."""
+        Ai, Aj, Ax = self.hessian
         return symmetric_matvec(Ai, Aj, Ax, v)
 
 
@@ -181,7 +202,7 @@ def solve_equilibrium(mesh: Mesh, material: Material, V_init, pinned, p=0.0, g=9
     n = mesh.n_vertices
     pinned = _pinned_mask(pinned, n)
     V_rest = mesh.V_rest if V_rest is None else V_rest
-    x0 = _flat(mesh, V_init)
+    x0 = flat_positions(mesh, V_init)
     params = shell_params(mesh, material, p, g, V_rest, load)
     terms = terms_for(params.material, p, g, bending)
     traced = any(_is_tracer(v) for v in jax.tree_util.tree_leaves((x0, params)))

@@ -26,7 +26,7 @@ import scipy.sparse.linalg as spla
 import sparsax
 
 __all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "unit_columns",
-           "symmetric_matvec", "cg_solve", "full_from_upper"]
+           "symmetric_matvec", "cg_solve", "full_from_upper", "cholmod_solve", "klu_solve"]
 
 METHODS = ("cholmod", "klu", "scipy", "cg")
 
@@ -35,8 +35,12 @@ class NotPositiveDefinite(ArithmeticError):
     """The matrix handed to a Cholesky (or CG) solve is not positive definite."""
 
 
-_cholmod = jax.jit(sparsax.solve)
-_klu = jax.jit(sparsax.lu_solve)
+cholmod_solve = jax.jit(sparsax.solve)
+"""``cholmod_solve(Ai, Aj, Ax, b)``: A^-1 b by sparse Cholesky, A symmetric positive definite from its
+upper-triangle COO; jitted and differentiable in b (no definiteness check: see :func:`solve_spd`)."""
+klu_solve = jax.jit(sparsax.lu_solve)
+"""``klu_solve(Ai, Aj, Ax, b)``: A^-1 b by sparse LU (KLU), A given as full COO (:func:`full_from_upper`);
+jitted and differentiable in b."""
 
 
 def full_from_upper(Ai, Aj, Ax):
@@ -80,7 +84,7 @@ def solve_spd(Ai, Aj, Ax, b, method: str = "cholmod"):
     """
     if method == "cholmod":
         try:
-            x = _cholmod(Ai, Aj, Ax, b)
+            x = cholmod_solve(Ai, Aj, Ax, b)
             x.block_until_ready()
         except Exception as err:  # XLA runtime error from the custom call
             if "positive definite" in str(err):
@@ -101,7 +105,7 @@ def solve_general(Ai, Aj, Ax, b, method: str = "klu"):
     """Solve A x = b for symmetric, possibly indefinite A by LU ("klu" or "scipy")."""
     if method == "klu":
         try:
-            x = _klu(*full_from_upper(Ai, Aj, Ax), b)
+            x = klu_solve(*full_from_upper(Ai, Aj, Ax), b)
             x.block_until_ready()
             return x
         except Exception as err:

@@ -24,11 +24,17 @@ from ..energy.element_hessian import element_hessians_blocked
 from ..energy.hessian import HessianPattern, hessian_pattern
 from ..energy.blocked import energy_and_gradient_blocked, energy_blocked, rest_geometry_blocked
 from ..energy.shell import ShellParams, Terms, total_energy
-from ..mesh import Mesh
+from ..mesh import Mesh, MeshCache
 from .linear import NotPositiveDefinite, solve_general, solve_pinned, solve_spd, unit_columns
 from .solution import Solution, Status
 
-__all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions", "FactorReuse"]
+__all__ = ["newton_solve", "FreeSystem", "free_system", "NewtonOptions", "FactorReuse", "NewtonProblem",
+           "newton_system", "system_hessian", "packed_scatter", "fused_value_and_grad", "FUSED_MIN_FACES",
+           "SYSTEM_CACHE"]
+
+FUSED_MIN_FACES = 10_000
+"""Meshes with at least this many faces evaluate energy and gradient with the fused program under
+``NewtonOptions(energy_program="auto")``; smaller ones with the blocked one."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,17 @@ class NewtonOptions:
             (what the contact loop of :func:`~flexmold_jax.deflate` uses, where
             every contact event changes the pinned set).
         hessian: "exact" (projected only as a fallback) or "projected" (always).
+        energy_program: how Newton evaluates energy and gradient together. "blocked": in blocks
+            of faces (:func:`~flexmold_jax.energy.blocked.energy_and_gradient_blocked`), kernels
+            compiled once for every mesh, so a new mesh compiles only small programs (~0.2 s),
+            but about twice as slow warm. "fused": one program per mesh
+            (:func:`fused_value_and_grad`), compiled per mesh (~1 s on 2 cores) and faster warm
+            (on the 16168-face default machine mesh 6.6 against 15.1 ms per evaluation).
+            "auto" (default): "fused" for meshes of at least :data:`FUSED_MIN_FACES` faces, where
+            a deflation's ~900 evaluations repay the compilation many times, else "blocked"
+            (tests and coarse demos solve a small mesh a few dozen times). The two agree to
+            round-off (the order of the sums), not bit for bit. The energy-only evaluations of
+            the line search are always blocked.
         armijo: sufficient-decrease constant.
         progress: show a tqdm bar over Newton iterations.
         throw: raise :class:`EquilibriumError` instead of returning a failed status.
@@ -63,6 +80,7 @@ class NewtonOptions:
     linear_solver: str = "cholmod"
     system: str = "free"
     hessian: str = "exact"
+    energy_program: str = "auto"
     armijo: float = 1e-4
     progress: bool = False
     throw: bool = False
@@ -79,6 +97,14 @@ class NewtonOptions:
             raise ValueError(f"system must be 'free' or 'dirichlet', found {self.system!r}")
         if self.hessian not in ("exact", "projected"):
             raise ValueError(f"hessian must be 'exact' or 'projected', found {self.hessian!r}")
+        if self.energy_program not in ("auto", "blocked", "fused"):
+            raise ValueError(f"energy_program must be 'auto', 'blocked' or 'fused', found {self.energy_program!r}")
+
+    def fused(self, mesh: Mesh) -> bool:
+        """Whether energy and gradient on ``mesh`` use the fused program (see ``energy_program``)."""
+        if self.energy_program == "auto":
+            return mesh.n_faces >= FUSED_MIN_FACES
+        return self.energy_program == "fused"
 
 
 @dataclass(eq=False)
@@ -165,16 +191,11 @@ def free_system(pattern: HessianPattern, pinned_dofs: np.ndarray) -> FreeSystem:
     return FreeSystem(free, sel, Ai, Aj, diag[np.argsort(Ai[diag])])
 
 
-# energy, gradient and rest geometry in blocks of faces: compiled once for every mesh
-_value_and_grad = energy_and_gradient_blocked
-_energy = energy_blocked
-_rest_geometry = rest_geometry_blocked
-# ... and, on a mesh that Newton has evaluated HOT_CALLS times (a deflation: ~900), energy and
-# gradient in one program for that mesh (compiled once, ~1 s), which is faster warm: on TP4's
-# mesh (16896 faces) 15.5 against 22.4 ms median, calls alternating (session 16)
-_fused_value_and_grad = jax.jit(lambda x, params, topo, terms, rest: jax.value_and_grad(total_energy)(
-    x, params, topo, terms, rest), static_argnums=3)
-HOT_CALLS = 200
+@partial(jax.jit, static_argnums=3)
+def fused_value_and_grad(x, params: ShellParams, topo, terms: Terms, rest):
+    """(total energy, J; gradient (3n,), N) at flat positions x (3n,) in one program per mesh
+    (the arguments of :func:`~flexmold_jax.energy.blocked.energy_and_gradient_blocked`)."""
+    return jax.value_and_grad(total_energy)(x, params, topo, terms, rest)
 
 
 def packed_scatter(pattern: HessianPattern, sel: np.ndarray, stencil_size: int):
@@ -211,7 +232,7 @@ def _scatter_packed(He, src, dst, nnz):
     return jax.ops.segment_sum(jnp.concatenate(He).reshape(-1)[src], dst, num_segments=nnz)
 
 
-def _system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
+def system_hessian(x, params, topo, src, dst, terms, project, nnz, rest=None):
     """(nnz,) values of a system upper triangle (``src``, ``dst`` from :func:`packed_scatter`)."""
     return _scatter_packed(_packed_hessians(x, params, topo, terms, project, rest), src, dst, nnz)
 
@@ -229,36 +250,42 @@ def _system_values(He, src, dst, keep, diag, unit, nnz):
     return Ax.at[diag].set(jnp.where(unit, scale, Ax[diag])), scale
 
 
-def _system(mesh: Mesh, pattern: HessianPattern, bending: bool, pinned_dofs: np.ndarray, mode: str):
-    """The upper-triangle system Newton factors (see ``NewtonOptions.system``), memoised on the mesh.
+SYSTEM_CACHE = MeshCache("Newton systems")
+"""Newton's linear systems of each mesh (key ``("newton_system", bending, mode)``: a dict from the
+packed pinned mask to the system, the :data:`SYSTEMS_KEPT` most recent ones with ``mode="free"``);
+``SYSTEM_CACHE.clear()`` drops them."""
+
+
+def newton_system(mesh: Mesh, pattern: HessianPattern, bending: bool, pinned_dofs: np.ndarray, mode: str):
+    """The upper-triangle system Newton factors (see ``NewtonOptions.system``), cached in :data:`SYSTEM_CACHE`.
 
     "dirichlet": every DOF that appears in the pattern (one system per mesh);
     "free": those that are not pinned either (the systems of the last few pinned sets are kept).
     Returns (FreeSystem, src, dst, Ai, Aj): ``src``, ``dst`` from :func:`packed_scatter`, the
     index arrays on the device.
     """
-    systems = mesh.__dict__.setdefault("_memo", {}).setdefault(("newton_system", bool(bending), mode), {})
+    systems = SYSTEM_CACHE.get(mesh, ("newton_system", bool(bending), mode), dict)
     tag = np.packbits(pinned_dofs).tobytes() if mode == "free" else b""
     if tag not in systems:
         drop = np.ones(pattern.n_dof, bool)  # DOFs in no element have no force and no row
         drop[pattern.rows[pattern.rows == pattern.cols]] = False
         sys = free_system(pattern, drop | pinned_dofs if mode == "free" else drop)
-        if len(systems) >= _SYSTEMS_KEPT:
+        if len(systems) >= SYSTEMS_KEPT:
             systems.pop(next(iter(systems)))  # the oldest
         systems[tag] = (sys, *packed_scatter(pattern, sys.sel, 6 if bending else 3), jnp.asarray(sys.Ai),
                         jnp.asarray(sys.Aj))
     return systems[tag]
 
 
-_SYSTEMS_KEPT = 4  # free systems memoised per mesh (the most recent pinned sets)
+SYSTEMS_KEPT = 4  # free systems cached per mesh (the most recent pinned sets)
 
 
 class _IndefiniteStep(Exception):
     """Raised inside a load step when the exact Hessian is indefinite and the caller prefers to bisect."""
 
 
-class _Problem:
-    """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state).
+class NewtonProblem:
+    """Jitted kernels bound to one mesh, terms and pinned set (host-side driver state of :func:`newton_solve`).
 
     Free-DOF vectors live on the host (numpy), and the element Hessians are
     compiled once for every mesh (in blocks of faces, ``element_hessians_blocked``):
@@ -270,12 +297,12 @@ class _Problem:
 
     def __init__(self, mesh: Mesh, terms: Terms, pinned_dofs: np.ndarray, opts: NewtonOptions, V_rest):
         self.topo = topology(mesh)
-        self.calls = mesh.__dict__.setdefault("_memo", {}).setdefault(("newton_energy_calls", terms), [0])
-        self.rest = _rest_geometry(self.topo, V_rest)
+        self.value_and_grad = fused_value_and_grad if opts.fused(mesh) else energy_and_gradient_blocked
+        self.rest = rest_geometry_blocked(self.topo, V_rest)
         self.terms = terms
         self.pattern = hessian_pattern(mesh, terms.bending)
         pinned_dofs = np.asarray(pinned_dofs, bool)
-        self.sys, self.src, self.dst, self.Ai, self.Aj = _system(mesh, self.pattern, terms.bending, pinned_dofs,
+        self.sys, self.src, self.dst, self.Ai, self.Aj = newton_system(mesh, self.pattern, terms.bending, pinned_dofs,
                                                                      opts.system)
         # with system="dirichlet", pinned DOFs keep their rows in the (fixed) pattern
         # with the off-diagonal entries zeroed and a unit-scale diagonal, so a contact
@@ -300,9 +327,7 @@ class _Problem:
     def value_grad(self, x, params):
         """(energy J, free gradient (n_free,) N, its inf-norm) at flat positions x (numpy)."""
         t0 = time.perf_counter()
-        self.calls[0] += 1
-        fn = _fused_value_and_grad if self.calls[0] > HOT_CALLS else _value_and_grad
-        E, g = fn(x, params, self.topo, self.terms, self.rest)
+        E, g = self.value_and_grad(x, params, self.topo, self.terms, self.rest)
         gf = np.asarray(g)[self.free]
         r = float(np.max(np.abs(gf))) if gf.size else 0.0
         self.t["energy_grad"] += time.perf_counter() - t0
@@ -398,7 +423,7 @@ class _Problem:
     def energy(self, x, params):
         """Energy only, J (the line search's rejected trials need no gradient)."""
         t0 = time.perf_counter()
-        E = float(_energy(x, params, self.topo, self.terms, self.rest))
+        E = float(energy_blocked(x, params, self.topo, self.terms, self.rest))
         self.t["energy_grad"] += time.perf_counter() - t0
         return E
 
@@ -446,7 +471,7 @@ def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.n
     t_start = time.perf_counter()
     n = mesh.n_vertices
     x = np.array(x0, dtype=np.float64).reshape(-1)
-    prob = _Problem(mesh, terms, np.repeat(pinned, 3), opts, params.V_rest)
+    prob = NewtonProblem(mesh, terms, np.repeat(pinned, 3), opts, params.V_rest)
     prob.reuse = reuse
     fractions = _load_schedule(opts.ramp)
     done, history, loads, iters, bisections = 0.0, [], [], 0, 0
@@ -481,7 +506,7 @@ def newton_solve(mesh: Mesh, params: ShellParams, terms: Terms, x0, pinned: np.n
                     timings, dict(prob.stats, bisections=bisections))
 
 
-def _newton(prob: _Problem, x, params, history):
+def _newton(prob: NewtonProblem, x, params, history):
     """Newton iterations at one load; returns (x, status, energy, residual, iterations)."""
     opts = prob.opts
     E, gf, r = prob.value_grad(x, params)

@@ -12,8 +12,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ..energy.api import _hess_vals, topology
-from ..energy.hessian import hessian_pattern
 from .solution import Solution
 
 __all__ = ["sensitivity_matrix", "design_dofs"]
@@ -45,12 +43,5 @@ def sensitivity_matrix(solution: Solution, design=None) -> np.ndarray:
     ctx = solution.context
     ctx.check_stability()
     d = design_dofs(ctx.pinned, design)
-    pat = hessian_pattern(ctx.mesh, ctx.terms.bending)
-    H = pat.to_scipy(_full_hessian_values(ctx, pat))
-    B = H[ctx.free_dofs][:, d].toarray()
+    B = ctx.full_hessian()[ctx.free_dofs][:, d].toarray()
     return np.asarray(ctx.solve(-jnp.asarray(B)))
-
-
-def _full_hessian_values(ctx, pat):
-    return _hess_vals(jnp.asarray(ctx.x), ctx.params, topology(ctx.mesh), jnp.asarray(pat.scatter),
-                      ctx.terms, False, pat.nnz)

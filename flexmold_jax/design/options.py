@@ -1,0 +1,212 @@
+"""Options of the inverse design (paper Sec. 4.2-5.4), with the recommended settings as defaults.
+
+:class:`DesignOptions` holds what a user chooses: how many rounds and steps,
+the trust radius, the height and pressure search, the smoothing.
+``DesignOptions()`` is the setting that gives the README's Table 1 (with
+:func:`~flexmold_jax.machine.default_scene`). Variants that exist only to
+reproduce an ablation (other optimisers, the paper's per-vertex update, other
+contact models, 6-DOF ICP, p* at a fixed pose) sit apart in :class:`Ablations`
+(``DesignOptions.ablation``); ``benchmarks/design_ablation.py`` compares them.
+docs/design.md gives the measurements behind each default.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .weingarten import WeingartenOptions
+
+__all__ = ["DesignOptions", "Ablations", "OPTIMIZERS", "CONTACT_MOTIONS", "FOLLOW_MODELS"]
+
+OPTIMIZERS = ("gradient", "gauss-newton", "lbfgs", "adam")
+FOLLOW_MODELS = ("rigid", "normal", "hybrid")  # the guesses of parametrization.contact_follow
+CONTACT_MOTIONS = FOLLOW_MODELS + ("history",)
+
+
+def _need(ok, message):
+    if not ok:
+        raise ValueError(message)
+
+
+def _length_or_none(value, name):
+    """A positive length in m, or None (0 in a TOML file, which has no null)."""
+    if value == 0 and not isinstance(value, bool):
+        return None
+    _need(value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0),
+          f"{name} must be a positive length in m, or 0 / None for no limit, found {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Ablations:
+    """Design-loop variants kept to reproduce ablations (not recommended; docs/design.md).
+
+    Attributes:
+        optimizer: "gradient" (recommended): the paper's smoothed descent (Eq. 16) with
+            backtracking; "gauss-newton": Levenberg-Marquardt on the point-to-plane
+            residuals in the smoothing metric (drives the frozen-contact model lower but
+            over-fits it); "lbfgs" / "adam": optax on the raw gradient (Sec. 5.4.2's
+            ablation of the smoothing).
+        learning_rate: Adam's step, m per step.
+        parametrization: "curve" (recommended): the design DOFs are centerline-node
+            displacements; "vertex": the paper's free per-vertex update, curves fitted
+            afterwards (needs ``trust_radius = None``).
+        curve_smoothing: second-difference weight of that curve fit ("vertex" only).
+        contact_motion: how membrane stuck on a board follows a board move:
+            "hybrid" (recommended: vertical part carried rigidly, horizontal part along the
+            pipe normal), "rigid", "normal", or "history" (the derivative of the
+            deflation through its contact history; one recorded deflation per round).
+        icp_dofs: "paper" (recommended, 3 DOF: two tilts and the lift) or "full" (6 DOF).
+        pressure_pose: "refit" (recommended: each D(p) of the p* search re-fits the pose)
+            or "fixed" (the pose held, as in the paper's Eq. 11).
+    """
+
+    optimizer: Literal["gradient", "gauss-newton", "lbfgs", "adam"] = "gradient"
+    learning_rate: float = 2e-4
+    parametrization: Literal["curve", "vertex"] = "curve"
+    curve_smoothing: float = 1e-2
+    contact_motion: Literal["hybrid", "rigid", "normal", "history"] = "hybrid"
+    icp_dofs: Literal["paper", "full"] = "paper"
+    pressure_pose: Literal["refit", "fixed"] = "refit"
+
+    def __post_init__(self):
+        _need(self.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}, found {self.optimizer!r}")
+        _need(self.learning_rate > 0, f"learning_rate must be positive, found {self.learning_rate}")
+        _need(self.parametrization in ("curve", "vertex"),
+              f"parametrization must be 'curve' or 'vertex', found {self.parametrization!r}")
+        _need(self.curve_smoothing >= 0, f"curve_smoothing must be >= 0, found {self.curve_smoothing}")
+        _need(self.contact_motion in CONTACT_MOTIONS,
+              f"contact_motion must be one of {CONTACT_MOTIONS}, found {self.contact_motion!r}")
+        _need(self.contact_motion != "history" or self.parametrization == "curve",
+              'contact_motion = "history" needs parametrization = "curve" (it differentiates in the centerline nodes)')
+        _need(self.icp_dofs in ("paper", "full"), f"icp_dofs must be 'paper' or 'full', found {self.icp_dofs!r}")
+        _need(self.pressure_pose in ("refit", "fixed"),
+              f"pressure_pose must be 'refit' or 'fixed', found {self.pressure_pose!r}")
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """Options of :func:`~flexmold_jax.design.design_mold` (validated on construction).
+
+    The defaults are the recommended settings (Table 1 in the README).
+
+    Attributes:
+        rounds: design rounds. Each round runs local-global steps on the frozen-contact
+            model, extracts the curves and re-simulates the machine from scratch (the
+            verification); the next round starts from that machine state.
+        max_steps: local-global steps per round at most.
+        trust_radius: how far, m, a centerline node may move in one round (None or 0: no
+            limit). A round whose verification is no better than the best so far is
+            discarded; the next restarts from the best round with the radius set to half
+            the discarded round's largest node move (the machine as the truth).
+        final_trust_radius: the last round's radius when smaller, m (None: no change).
+        max_restarts: stop after this many discarded rounds in a row (None or 0: never).
+        round_tol: stop when a round gains less than this share of the best MAE (None: never).
+        keep_best: return the round that verified best (else the last).
+        rel_tol: end a round when a step lowers D by less than this share.
+        step_length: the first step moves the design vertices by at most this, m.
+        max_halvings: backtracking halvings of a step before the round ends.
+        smoothing: smoothing length of Eq. 16 in mean edge lengths (lambda_s = ell^2 with
+            the metric graph Laplacian); 0: none.
+        curve_directions: the directions a centerline node may move: "plane" (both
+            normal to the centerline), "normal" (the mean pipe normal of its contact
+            band) or "in_plane" (normal to the centerline within the board's best-fit
+            plane: flat CNC-cut boards stay flat).
+        h0: the boards' height: "search" (start at Eq. 7 clipped to ``max_h0``, then move
+            the boards by ``h0_step`` while p* sits on a bound of ``p_bounds``, within
+            ``h0_range``; each height costs one deflation), "eq7" (Eq. 7 clipped), or a
+            centroid height in m.
+        max_h0: highest centroid height Eq. 7 may give, m.
+        h0_step: height change per try of the search, m.
+        h0_range: (lowest, highest) centroid height the search may try, m.
+        icp: fit the panel pose (the local step).
+        target_samples: target points per side of the panel's parameter grid (D, Eq. 13).
+        optimize_pressure: find p* (Eq. 11); False keeps the scene's pressure.
+        pressure_each_round: search p* again at the start of every round.
+        p_bounds: admissible p*, Pa (the machine's working range, paper Sec. 6).
+        p_tol: stop the p* search when the pressure update is below this, Pa.
+        interior: solve the interior sub-problem inside the contact ring (False: the
+            whole membrane).
+        reuse_factor: carry one Cholesky factor across the loop's solves (chord steps
+            from the exact Hessian of the last gradient; each solve still stops at the
+            scene's tolerance).
+        verify: re-simulate from scratch with the extracted curves.
+        curve_samples: points per initial support polyline.
+        weingarten: options of the Weingarten fit and of the initial supports.
+        ablation: variants kept for ablations (:class:`Ablations`).
+        progress: tqdm bars.
+    """
+
+    rounds: int = 5
+    max_steps: int = 15
+    trust_radius: float | None = 0.001
+    final_trust_radius: float | None = None
+    max_restarts: int | None = 2
+    round_tol: float | None = None
+    keep_best: bool = True
+    rel_tol: float = 1e-3
+    step_length: float = 1e-3
+    max_halvings: int = 6
+    smoothing: float = 3.0
+    curve_directions: Literal["plane", "normal", "in_plane"] = "plane"
+    h0: Literal["search", "eq7"] | float = "search"
+    max_h0: float = 0.05
+    h0_step: float = 0.025
+    h0_range: tuple[float, float] = (-0.1, 0.125)
+    icp: bool = True
+    target_samples: int = 41
+    optimize_pressure: bool = True
+    pressure_each_round: bool = True
+    p_bounds: tuple[float, float] = (-2000.0, -600.0)
+    p_tol: float = 0.5
+    interior: bool = True
+    reuse_factor: bool = True
+    verify: bool = True
+    curve_samples: int = 33
+    weingarten: WeingartenOptions = field(default_factory=WeingartenOptions)
+    ablation: Ablations = field(default_factory=Ablations)
+    progress: bool = False
+
+    def __post_init__(self):
+        _need(isinstance(self.ablation, Ablations), f"ablation must be an Ablations, found {type(self.ablation).__name__}")
+        _need(isinstance(self.weingarten, WeingartenOptions),
+              f"weingarten must be a WeingartenOptions, found {type(self.weingarten).__name__}")
+        set_ = lambda name, v: object.__setattr__(self, name, v)
+        set_("trust_radius", _length_or_none(self.trust_radius, "trust_radius"))
+        set_("final_trust_radius", _length_or_none(self.final_trust_radius, "final_trust_radius"))
+        if self.max_restarts == 0 and not isinstance(self.max_restarts, bool):
+            set_("max_restarts", None)
+        _need(int(self.max_steps) >= 0 and int(self.max_halvings) >= 0, "max_steps and max_halvings must be >= 0")
+        _need(int(self.rounds) >= 1, f"rounds must be >= 1, found {self.rounds}")
+        _need(self.curve_directions in ("normal", "plane", "in_plane"),
+              f"curve_directions must be 'normal', 'plane' or 'in_plane', found {self.curve_directions!r}")
+        _need(self.rel_tol >= 0 and self.step_length > 0, "rel_tol >= 0 and step_length > 0 required")
+        _need(self.trust_radius is None or self.ablation.parametrization == "curve",
+              "trust_radius needs the curve parametrization (it bounds the centerline nodes): "
+              "set trust_radius = None with ablation.parametrization = 'vertex'")
+        _need(self.final_trust_radius is None or (self.trust_radius is not None and int(self.rounds) >= 2),
+              f"final_trust_radius needs a trust_radius and rounds >= 2, found {self.final_trust_radius!r}")
+        _need(self.max_restarts is None or (type(self.max_restarts) is int and self.max_restarts >= 1),
+              f"max_restarts must be None, 0 or an integer >= 1, found {self.max_restarts!r}")
+        _need(self.round_tol is None or (isinstance(self.round_tol, (int, float)) and not isinstance(self.round_tol, bool)
+                                         and 0 <= self.round_tol < 1),
+              f"round_tol must be None or a share in [0, 1), found {self.round_tol!r}")
+        _need(self.smoothing >= 0, f"smoothing must be >= 0, found {self.smoothing}")
+        _need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
+                                                and np.isfinite(self.h0)),
+              f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")
+        _need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
+        _need(self.h0_step > 0, f"h0_step must be a positive length in m, found {self.h0_step}")
+        _need(self.h0 != "search" or self.optimize_pressure,
+              "h0 = 'search' moves the boards while p* sits on a bound of p_bounds: it needs optimize_pressure = true "
+              "(or set h0 = 'eq7' or a height)")
+        _need(len(self.h0_range) == 2 and self.h0_range[0] < self.h0_range[1],
+              f"h0_range must be (lowest, highest) heights in m, found {self.h0_range}")
+        _need(isinstance(self.pressure_each_round, bool),
+              f"pressure_each_round must be true or false, found {self.pressure_each_round!r}")
+        _need(int(self.target_samples) >= 3 and int(self.curve_samples) >= 3, "target_samples, curve_samples >= 3")
+        lo, hi = self.p_bounds
+        _need(lo < hi < 0, f"p_bounds must be increasing suction pressures (< 0), found {self.p_bounds}")
+        _need(self.p_tol > 0, f"p_tol must be positive, found {self.p_tol}")

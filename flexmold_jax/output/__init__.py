@@ -1,0 +1,14 @@
+"""Result files above the library: JSON, membranes (VTU/PLY), a design's machine outputs and figures.
+
+Everything here is written atomically (a temporary file in the target folder, then
+``os.replace``), so an interrupted run never leaves a partial file under a result's
+name. :func:`write_design` writes a design's folder (metrics.json, curves CSV/DXF,
+membrane and target VTU/PLY, machine.json, figures); :func:`write_deflation` a
+deflated machine state.
+"""
+from .deflation import principal_membrane_stresses, render_deflation, write_deflation
+from .design import board_frames, target_faces, write_design
+from .files import atomic_path, write_json, write_membrane
+
+__all__ = ["atomic_path", "write_json", "write_membrane", "write_deflation", "render_deflation",
+           "principal_membrane_stresses", "write_design", "board_frames", "target_faces"]
