@@ -105,7 +105,7 @@ def test_panels_unknown_name(capsys):
 def test_shipped_configs_exist():
     names = {p.stem for p in CONFIGS}
     assert {"tp1", "tp2", "tp3", "tp4", "facade", "default", "ablation_no_smoothing", "ablation_no_icp",
-            "ablation_membrane_only"} <= names
+            "ablation_membrane_only", "square_scene"} <= names
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)

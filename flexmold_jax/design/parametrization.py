@@ -60,7 +60,7 @@ class Parametrization:
     @property
     def n_dofs(self) -> int:
         """N: rows of the (N, 3) design-DOF arrays (nodes, or design vertices)."""
-        return self.B.shape[1] // 3 if self.B is not None else self.dof_index.size
+        return self.dof_index.size if self.nodes0 is None else self.nodes0.shape[0]
 
     def move(self, delta) -> np.ndarray:
         """Design vertex displacements (k, 3) for DOF displacements ``delta`` (N, 3)."""

@@ -50,7 +50,7 @@ def mean_gaussian(D):
     return curvature.mean_gaussian({k: D[..., i, :] for i, k in enumerate(DERIVATIVES)})
 
 
-def relationrelation_features(D, relation):
+def relation_features(D, relation):
     """(f1, f2) (..., 2), residual = lambda f1 + mu f2 + p: quadratic (kk, 2H), linear (2K, H).
 
     D: (..., 5, 3) surface derivatives in the order of ``DERIVATIVES``.
@@ -77,4 +77,4 @@ def relation_residual(surface: BSplineSurface, lam, mu, p, u, v, relation: str =
 def surface_features(surface, u, v, relation):
     """`relation_features` (..., 2) of a surface at broadcastable parameters (physical units)."""
     d = surface.derivatives(u, v, 2)
-    return _features(jnp.stack([d[k] for k in DERIVATIVES], -2), relation)
+    return relation_features(jnp.stack([d[k] for k in DERIVATIVES], -2), relation)
