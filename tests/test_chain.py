@@ -1,4 +1,4 @@
-"""The whole design chain on TP1, no design steps (issue: fit, supports, one deflation; report the error).
+"""The whole design chain on TP1, no design steps: fit, supports, one deflation, the error against the panel.
 
 Quadratic Weingarten fit of the extended panel -> four section-plane supports
 (h0 of Eq. 7, clipped) -> inflate and deflate onto them -> ICP pose -> p*

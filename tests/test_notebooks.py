@@ -1,6 +1,6 @@
 """The notebooks execute end to end (small settings; FLEXMOLD_NOTEBOOK_FULL=1 for full ones).
 
-Each notebook asserts its own acceptance checks in its cells, so running it is a test. The kernels
+Each notebook asserts its own checks in its cells, so running it is a test. The kernels
 share the suite's persistent JIT compilation cache (conftest.py turns it on, and its environment
 variables reach the kernels), so a rerun skips compilation.
 """
