@@ -35,7 +35,7 @@ from .options import DesignOptions
 from .pressure import Target
 from .result import DesignResult
 from .rounds import optimize_supports
-from .search import chosen_lift, with_curves
+from .search import chosen_lift, pipes
 from .supports import InitialSupports, initial_supports
 from .weingarten import WeingartenFit, weingarten_fit
 
@@ -61,8 +61,8 @@ def initial_design(panel, scene: MachineScene, options: DesignOptions | None = N
     init = dataclasses.replace(init, curves=[c + lift for c in init.curves], t=init.t + lift, h0=h0)
     posed = Target.from_panel(panel, init.R, init.t, samples=9).posed
     half = np.max(np.abs(posed[:, [0, 2]]), axis=0)
-    placed = with_curves(scene, init.curves)
-    scene = dataclasses.replace(placed, membrane=scene.membrane.with_bands(placed.supports),
+    supports = pipes(init.curves, scene.supports[0].radius)
+    scene = dataclasses.replace(scene, supports=supports, membrane=scene.membrane.with_bands(supports),
                                 panel_half_size=(float(half[0]), float(half[1])))
     return scene, init, fit, h0_eq7
 

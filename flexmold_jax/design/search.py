@@ -24,17 +24,20 @@ from .pressure import Target, frozen_contact_pressure
 from .step import FrozenContact
 from .supports import arc_centroid
 
-__all__ = ["start_design", "height_search", "pressure_search", "support_height", "with_curves", "interior_seed",
-           "chosen_lift", "history_tangent"]
+__all__ = ["start_design", "height_search", "pressure_search", "support_height", "pipes", "with_curves",
+           "interior_seed", "chosen_lift", "history_tangent"]
 
 _H_TOL = 1e-9  # m: heights this close to an end of h0_range count as inside (sums of steps round)
 
 
+def pipes(curves, radius: float) -> tuple[Support, ...]:
+    """Supports of bullnose radius ``radius`` (m) around the centerlines ``curves`` ((m, 3) each, m)."""
+    return tuple(Support(tuple(map(tuple, np.asarray(c, dtype=float).tolist())), radius) for c in curves)
+
+
 def with_curves(scene: MachineScene, curves) -> MachineScene:
     """``scene`` with its supports replaced by pipes of its radius around ``curves`` ((m, 3) each, m)."""
-    radius = scene.supports[0].radius
-    supports = tuple(Support(tuple(map(tuple, np.asarray(c, dtype=float).tolist())), radius) for c in curves)
-    return dataclasses.replace(scene, supports=supports)
+    return dataclasses.replace(scene, supports=pipes(curves, scene.supports[0].radius))
 
 
 def support_height(scene: MachineScene) -> float:
