@@ -169,8 +169,9 @@ def _begin(scene: MachineScene, target: Target, opts: DesignOptions, metric):
     prog = Progress(round=0, step=0, opt_state=None, history=[], metrics={"initial": m}, radius=opts.trust_radius,
                     restarts=0, stepped=False, h0_search=list(searched), rounds=[],
                     start=(first.x, first.pinned, first.contact_curve, first.pressure))
-    prog.history.append(dict(round=0, step=0, D=model.objective(state), eta=0.0, halvings=0, pose=_pose(state.target),
-                             mae_mm=m["mae_mm"], boundary_mae_mm=m["boundary_mae_mm"], seconds=0.0))
+    prog.history.append(dict(round=0, step=0, D=model.objective(state.x, state.target), eta=0.0, halvings=0,
+                             pose=_pose(state.target), mae_mm=m["mae_mm"], boundary_mae_mm=m["boundary_mae_mm"],
+                             seconds=0.0))
     return prog, model, state, [state.x.copy()]
 
 
@@ -180,7 +181,7 @@ def _steps(model, state, opt, prog: Progress, opts: DesignOptions, metric, snaps
         ts = time.perf_counter()
         if opts.icp:
             state = model.icp(state)
-        D_before = model.objective(state)
+        D_before = model.objective(state.x, state.target)
         outcome, state, prog.opt_state = opt.step(model, state, prog.opt_state)
         if outcome is None:
             prog.stepped = True  # converged (or no descent): a resume with more steps verifies

@@ -96,7 +96,7 @@ def height_search(scene: MachineScene, target: Target, opts: DesignOptions):
                 raise
             records.append(dict(lift_m=lift, error=str(err).splitlines()[0], chosen=False))
             break
-        D = model.objective(state)
+        D = model.objective(state.x, state.target)
         mae = table1_metrics(state.x, sc.mesh.F, state.target.posed)["mae_mm"]
         records.append(dict(lift_m=lift, p_star_pa=float(state.p), D=float(D), mae_mm=float(mae), chosen=False))
         if best is not None and not D < best[-1]:

@@ -96,11 +96,9 @@ class FrozenContact:
         return LoopState(self.x0.copy(), float(p), target, None if self.param.nodes0 is None else self.param.nodes0.copy())
 
     # -- evaluation -------------------------------------------------------------------------
-    def objective(self, state_or_x, target: Target | None = None) -> float:
-        """D (Eq. 13), m^2, of a state (or of positions x with ``target``)."""
-        if isinstance(state_or_x, LoopState):
-            return objective_at(self.mesh, state_or_x.x, state_or_x.target)
-        return objective_at(self.mesh, state_or_x, target)
+    def objective(self, x, target: Target) -> float:
+        """D (Eq. 13), m^2, of membrane positions x (n, 3) against the posed ``target``."""
+        return objective_at(self.mesh, x, target)
 
     def solve(self, x, p):
         """The equilibrium of the model at p from x, for derivatives (raises on failure)."""

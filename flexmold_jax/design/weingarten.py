@@ -61,8 +61,7 @@ from scipy.optimize import nnls
 
 from ..geometry.bspline import BSplineSurface, basis_matrices, clamped_knots
 from ..geometry.fitting import closest_points, extend_surface, lsq_surface, thin_plate_gram
-from .weingarten_relation import (DERIVATIVES, RELATIONS, k_abs_k, mean_gaussian, relation_features,
-                                  relation_residual, surface_features)
+from .weingarten_relation import DERIVATIVES, RELATIONS, mean_gaussian, relation_features, surface_features
 
 __all__ = ["WeingartenOptions", "WeingartenFit", "weingarten_fit"]
 
