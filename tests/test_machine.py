@@ -62,6 +62,26 @@ def test_factor_reuse_gives_the_same_deflation(scene):
     assert r.solution.converged and len(r.steps) == len(plain.steps)
 
 
+@pytest.mark.parametrize("dy", [-0.01, 0.04])
+def test_a_replayed_inflation_gives_the_run_from_scratch(scene, result, dy):
+    """The inflation does not depend on the supports: a run of other boards (lower, or higher, so
+    that the replay must solve on to a higher inflation pressure) that replays ``result``'s
+    inflation gives the run from scratch to the last digit, carried factor included, without
+    solving the replayed states again."""
+    lifted = replace(scene, supports=tuple(Support(tuple(map(tuple, (s.array + [0, dy, 0]).tolist())), s.radius)
+                                           for s in scene.supports))
+    fresh = deflate(lifted)
+    replayed = deflate(lifted, inflation=result.inflation)
+    assert np.array_equal(replayed.x, fresh.x) and np.array_equal(replayed.pinned, fresh.pinned)
+    assert replayed.inflate_pressure == fresh.inflate_pressure
+    assert (fresh.inflate_pressure > result.inflate_pressure) == (dy > 0)  # the higher boards need more
+    solved = len(fresh.inflation.states) - len(result.inflation.states)
+    assert len(replayed.inflation.states) == max(len(fresh.inflation.states), len(result.inflation.states))
+    assert (solved > 0) == (dy > 0)
+    with pytest.raises(ValueError, match="another membrane"):
+        deflate(replace(scene, gravity=9.0), inflation=result.inflation)
+
+
 def test_mirror_symmetric_scene_gives_mirror_symmetric_membrane(scene, result):
     V = scene.mesh.V_rest
     key = {tuple(np.round(v, 9)): i for i, v in enumerate(V)}

@@ -118,6 +118,7 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     from flexmold_jax.energy.api import shell_params
     from flexmold_jax.energy.shell import terms_for
     from flexmold_jax.solve import FactorReuse, NewtonOptions, newton_solve
+    import sparsax
 
     mesh, pinned = sheet
     centre = np.argmin(np.linalg.norm(mesh.V_rest, axis=1))
@@ -125,6 +126,9 @@ def test_factor_reuse_reaches_the_same_equilibria_with_fewer_factorisations(shee
     runs = {}
     for name, reuse in (("plain", None), ("reuse", FactorReuse(pin_exactly=True)), ("loose", FactorReuse()),
                         ("lax", FactorReuse(contraction=0.9, pin_exactly=True))):
+        # sparsax keeps recent numeric factors by value: a run would otherwise find the factors of
+        # the same first Hessians that the run before it made, and count no factorisation for them
+        sparsax.clear_cache()
         x, pin, sols = mesh.V_rest.reshape(-1), pinned.copy(), []
         for k, p in enumerate((-400.0, -450.0, -500.0, -550.0, -600.0)):
             if k == 3:

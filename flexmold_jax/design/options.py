@@ -121,6 +121,9 @@ class DesignOptions:
         max_h0: highest centroid height Eq. 7 may give, m.
         h0_step: height change per try of the search, m.
         h0_range: (lowest, highest) centroid height the search may try, m.
+        h0_search_mesh: where the search tries its heights: "coarse" (the membrane without its
+            bands first, then the design's mesh from the height found there; a banded mesh
+            only) or "design" (every height on the design's own mesh).
         icp: fit the panel pose (the local step).
         target_samples: target points per side of the panel's parameter grid (D, Eq. 13).
         optimize_pressure: find p* (Eq. 11); False keeps the scene's pressure.
@@ -155,6 +158,7 @@ class DesignOptions:
     max_h0: float = 0.05
     h0_step: float = 0.025
     h0_range: tuple[float, float] = (-0.1, 0.125)
+    h0_search_mesh: Literal["coarse", "design"] = "coarse"
     icp: bool = True
     target_samples: int = 41
     optimize_pressure: bool = True
@@ -197,6 +201,8 @@ class DesignOptions:
         _need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
                                                 and np.isfinite(self.h0)),
               f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")
+        _need(self.h0_search_mesh in ("coarse", "design"),
+              f"h0_search_mesh must be 'coarse' or 'design', found {self.h0_search_mesh!r}")
         _need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
         _need(self.h0_step > 0, f"h0_step must be a positive length in m, found {self.h0_step}")
         _need(self.h0 != "search" or self.optimize_pressure,

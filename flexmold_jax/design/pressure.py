@@ -163,7 +163,7 @@ def optimal_pressure(scene: MachineScene, target: Target, *, p0: float | None = 
         return float(val), float(grad)
 
     p, history = secant_minimize(value_grad, p, bounds, tol, max_iter)
-    final = deflate(scene, p=p, progress=progress, record=record)
+    final = deflate(scene, p=p, progress=progress, record=record, inflation=start.inflation)
     changed = not np.array_equal(final.pinned, start.pinned)
     return PressureResult(p, objective_at(mesh, final.x, target), tuple(history), final, changed)
 

@@ -63,8 +63,9 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
 
     saved = load_checkpoint(checkpoint) if (resume and checkpoint is not None) else None
     t1 = time.perf_counter()
+    inflation = None  # the membrane's inflation, once a deflation has made it (replayed by the next)
     if saved is None:
-        prog, model, state, snapshots = _begin(scene, target, opts, metric)
+        prog, model, state, snapshots, inflation = _begin(scene, target, opts, metric)
         best = None
     else:
         prog, model, state, snapshots, best = restore(saved, scene, target, opts)
@@ -108,7 +109,8 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         if not opts.verify:
             break
         t4 = time.perf_counter()
-        verified = _verify(final_scene, state, target, opts, metric)
+        verified = _verify(final_scene, state, target, opts, metric, inflation)
+        inflation = verified.deflation.inflation
         prog.metrics["verification_fixed_pose"] = verified.fixed_pose
         prog.metrics["verification"] = verified.refitted
         moved = model.moved(state)
@@ -153,7 +155,8 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
 
 
 def _begin(scene: MachineScene, target: Target, opts: DesignOptions, metric):
-    """The first round's model and state, and the progress record that starts the rounds."""
+    """The first round's model and state, the progress record that starts the rounds, the snapshots,
+    and the first deflation's :class:`~flexmold_jax.machine.deflate.Inflation`."""
     if opts.h0 == "search":
         first, model, state, scene, searched = height_search(scene, target, opts)
     else:
@@ -172,7 +175,7 @@ def _begin(scene: MachineScene, target: Target, opts: DesignOptions, metric):
     prog.history.append(dict(round=0, step=0, D=model.objective(state.x, state.target), eta=0.0, halvings=0,
                              pose=_pose(state.target), mae_mm=m["mae_mm"], boundary_mae_mm=m["boundary_mae_mm"],
                              seconds=0.0))
-    return prog, model, state, [state.x.copy()]
+    return prog, model, state, [state.x.copy()], first.inflation
 
 
 def _steps(model, state, opt, prog: Progress, opts: DesignOptions, metric, snapshots, bar, save):
@@ -201,9 +204,12 @@ def _steps(model, state, opt, prog: Progress, opts: DesignOptions, metric, snaps
     return state
 
 
-def _verify(final_scene: MachineScene, state, target: Target, opts: DesignOptions, metric) -> _Verified:
-    """Re-simulate the machine from scratch with the round's curves at its p*, and re-fit the pose."""
-    ver = deflate(final_scene, p=state.p, progress=opts.progress, record=opts.ablation.contact_motion == "history")
+def _verify(final_scene: MachineScene, state, target: Target, opts: DesignOptions, metric, inflation) -> _Verified:
+    """Re-simulate the machine from scratch with the round's curves at its p*, and re-fit the pose.
+    ``inflation``: the design's earlier inflation of this membrane, replayed (it does not depend on
+    the supports: the run is the same as from scratch, without the inflation's solves)."""
+    ver = deflate(final_scene, p=state.p, progress=opts.progress, record=opts.ablation.contact_motion == "history",
+                  inflation=inflation)
     res = icp_pose(ver.x, final_scene.mesh.F, target.points, state.target.R, state.target.t, target.weights,
                    dofs=opts.ablation.icp_dofs)
     return _Verified(ver, (res.R, res.t), metric(ver.x, state.target),

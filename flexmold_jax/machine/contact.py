@@ -11,6 +11,7 @@ point-segment distances to the centerline polylines, vectorised in JAX
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -24,14 +25,31 @@ __all__ = ["segment_distances", "Projection", "project_to_pipes", "first_touch"]
 
 @jax.jit
 def _closest_on_segments(X, A, B):
-    """X (n, 3), segments A, B (S, 3) -> distance (n,), closest point (n, 3), segment (n,)."""
-    _, C, d2 = segment_feet(X, A, B, jnp)  # (n, S, 3), (n, S)
+    """X (n, 3), segments A, B (S, 3) -> distance (n,), closest point (n, 3), segment (n,).
+
+    The two nearest segments of each point are picked on squared distances expanded into
+    matrix products ((n, S) arrays, no (n, S, 3) feet), then their feet and distances are
+    computed exactly (:func:`~flexmold_jax.geometry.polyline.segment_feet`)."""
+    AB = B - A
+    L2 = jnp.sum(AB * AB, axis=1)
+    dot = X @ AB.T - jnp.sum(A * AB, axis=1)[None]  # (X - A) . AB
+    t = jnp.clip(dot / L2, 0.0, 1.0)
+    XA2 = jnp.sum(X * X, axis=1)[:, None] - 2.0 * X @ A.T + jnp.sum(A * A, axis=1)[None]
+    d2 = XA2 - 2.0 * t * dot + t * t * L2[None]  # |X - foot|^2, to round-off of |X|^2
     s = jnp.argmin(d2, axis=1)
     s2 = jnp.argmin(jnp.where(jnp.arange(d2.shape[1])[None] == s[:, None], jnp.inf, d2), axis=1)
-    c = jnp.take_along_axis(C, s[:, None, None], axis=1)[:, 0]
-    c2 = jnp.take_along_axis(C, s2[:, None, None], axis=1)[:, 0]
-    d2a = jnp.take_along_axis(d2, s[:, None], axis=1)[:, 0]
-    d2b = jnp.take_along_axis(d2, s2[:, None], axis=1)[:, 0]
+
+    def foot(k):  # the exact foot and squared distance on segment k (n,) of each point
+        _, C, dd = jax.vmap(lambda x, a, b: segment_feet(x[None], a[None], b[None], jnp))(X, A[k], B[k])
+        return C[:, 0, 0], dd[:, 0, 0]
+
+    (c, d2a), (c2, d2b) = foot(s), foot(s2)
+    # of the two, the exactly nearer one (ties to the lower index, as an exact argmin): boards that
+    # meet at a corner have the same foot there, and the expansion's round-off must not pick one
+    swap = (d2b < d2a) | ((d2b == d2a) & (s2 < s))
+    s, s2 = jnp.where(swap, s2, s), jnp.where(swap, s, s2)
+    c, c2 = jnp.where(swap[:, None], c2, c), jnp.where(swap[:, None], c, c2)
+    d2a, d2b = jnp.where(swap, d2b, d2a), jnp.where(swap, d2a, d2b)
     # a point above a kink is equidistant from both segments: take the mean
     # foot point, so mirror-symmetric inputs give mirror-symmetric projections.
     # Only for nearby feet (a kink): the mean of the feet on two boards across the
@@ -42,25 +60,34 @@ def _closest_on_segments(X, A, B):
     return jnp.sqrt(jnp.sum((X - c) ** 2, axis=1)), c, s
 
 
+def _polyline_boxes(segments):
+    """[(lo (3,), hi (3,)), ...]: the bounding box of each run of connected segments (S, 2, 3), m."""
+    breaks = np.nonzero(np.any(segments[1:, 0] != segments[:-1, 1], axis=1))[0] + 1
+    return [(g.reshape(-1, 3).min(0), g.reshape(-1, 3).max(0)) for g in np.split(segments, breaks)]
+
+
 def segment_distances(X, segments, within: float | None = None):
     """Distances of points X (n, 3) to segments (S, 2, 3): (d (n,), closest (n, 3), segment id (n,)).
 
-    With ``within`` (m), only points whose distance to the segments' bounding box
-    is below it are measured exactly; the others get d = inf (closest point and
-    segment id 0). Queries are padded to power-of-two sizes, so the jitted kernel
-    compiles for a handful of shapes only.
+    With ``within`` (m), only points that lie within ``within`` of the bounding box of
+    one of the polylines (runs of consecutive segments) are measured exactly, against
+    every segment; the others, farther than ``within`` from every segment, get d = inf
+    (closest point and segment id 0). Queries are padded to power-of-two sizes, so the
+    jitted kernel compiles for a handful of shapes only.
     """
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
     n = X.shape[0]
     d, c, s = np.full(n, np.inf), np.zeros((n, 3)), np.zeros(n, dtype=np.int64)
     idx = np.arange(n)
-    if within is not None:
-        lo, hi = segments.reshape(-1, 3).min(0) - within, segments.reshape(-1, 3).max(0) + within
-        idx = np.nonzero(np.all((X >= lo) & (X <= hi), axis=1))[0]
+    if within is not None:  # the boards' boxes: the panel inside the ring of boards is not measured
+        near = np.zeros(n, bool)
+        for lo, hi in _polyline_boxes(segments):
+            near |= np.all((X >= lo - within) & (X <= hi + within), axis=1)
+        idx = np.nonzero(near)[0]
     if idx.size == 0:
         return d, c, s
     A, B = jnp.asarray(segments[:, 0]), jnp.asarray(segments[:, 1])
-    chunk = 2048
+    chunk = 1024
     for i in range(0, idx.size, chunk):
         part = idx[i:i + chunk]
         size = 1 << max(int(np.ceil(np.log2(part.size))), 6)
@@ -71,22 +98,36 @@ def segment_distances(X, segments, within: float | None = None):
     return d, c, s
 
 
+@partial(jax.jit, static_argnames="iterations")
+def _bisect_touch(X_from, X_to, A, B, R, iterations):
+    """The bisection of :func:`first_touch` in one program: (k,) path parameter just inside a pipe."""
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        d, _, s = _closest_on_segments(X_from + mid[:, None] * (X_to - X_from), A, B)
+        inside = d < R[s]
+        return jnp.where(inside, lo, mid), jnp.where(inside, mid, hi)
+    n = X_from.shape[0]
+    return jax.lax.fori_loop(0, iterations, body, (jnp.zeros(n), jnp.ones(n)))[1]
+
+
 def first_touch(X_from, X_to, segments, seg_radius, iterations: int = 40):
     """Where each path X_from -> X_to (k, 3) first reaches a pipe.
 
     Paths start outside (d >= R) and end inside; the crossing parameter is found
-    by bisection on the exact distance (to ~1e-12 of the path length), and the
-    crossing point is put on the pipe surface along its closest-point direction.
+    by bisection on the exact distance (to ~1e-12 of the path length; all paths at
+    once, in one program), and the crossing point is put on the pipe surface along
+    its closest-point direction.
     Returns ((k, 3) points at distance R, m; (k,) segment id of each).
     """
-    lo, hi = np.zeros(len(X_from)), np.ones(len(X_from))
-    reach = float(seg_radius.max()) + float(np.max(np.linalg.norm(X_to - X_from, axis=1), initial=0.0))
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        d, _, s = segment_distances(X_from + mid[:, None] * (X_to - X_from), segments, within=reach)
-        inside = d < seg_radius[s]
-        hi, lo = np.where(inside, mid, hi), np.where(inside, lo, mid)
+    X_from, X_to = (np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in (X_from, X_to))
+    k = X_from.shape[0]
+    size = 1 << max(int(np.ceil(np.log2(max(k, 1)))), 4)  # padded: a few compiled shapes only
+    pad = lambda X: np.concatenate([X, np.repeat(X[-1:], size - k, axis=0)])  # noqa: E731
+    hi = np.asarray(_bisect_touch(jnp.asarray(pad(X_from)), jnp.asarray(pad(X_to)), jnp.asarray(segments[:, 0]),
+                                  jnp.asarray(segments[:, 1]), jnp.asarray(seg_radius), iterations))[:k]
     P = X_from + hi[:, None] * (X_to - X_from)
+    reach = float(seg_radius.max()) + float(np.max(np.linalg.norm(X_to - X_from, axis=1), initial=0.0))
     d, c, s = segment_distances(P, segments, within=reach)
     return c + seg_radius[s][:, None] * (P - c) / np.maximum(d, 1e-300)[:, None], s
 
@@ -106,10 +147,19 @@ def path_depth(X_from, X_to, free, segments, seg_radius, spacing: float):
     if k.size == 0:
         return out
     m = int(np.ceil(move[k].max() / spacing))
-    for j in range(1, m):
-        d, _, s = segment_distances(X_from[k] + (j / m) * (X_to[k] - X_from[k]), segments,
-                                    within=float(seg_radius.max()))
-        out[k] = np.maximum(out[k], seg_radius[s] - d)
+    if m < 2:
+        return out
+    R = float(seg_radius.max())
+    ends, _, _ = segment_distances(np.concatenate([X_from[k], X_to[k]]), segments, within=R + float(move[k].max()))
+    # a sample at f along the path lies within f |move| of its start and (1 - f) |move| of its end: only
+    # those that can be inside a pipe by that bound are measured (the others cannot reach it)
+    f = np.arange(1, m) / m
+    lower = np.maximum(ends[:k.size][None] - f[:, None] * move[k][None],
+                       ends[k.size:][None] - (1 - f)[:, None] * move[k][None])  # (m - 1, k)
+    j, i = np.nonzero(lower < R)
+    if j.size:
+        d, _, s = segment_distances(X_from[k[i]] + f[j, None] * (X_to[k[i]] - X_from[k[i]]), segments, within=R)
+        np.maximum.at(out, k[i], seg_radius[s] - d)
     return out
 
 
@@ -166,15 +216,21 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
         # a sample inside a pipe lies within half its edge of an endpoint, so only edges with
         # an endpoint nearer than R + tolerance + their length can hold one (most are far)
         length = np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1)
-        edges = edges[np.minimum(d[edges[:, 0]], d[edges[:, 1]]) < seg_radius.max() + tolerance + length]
+        near = (np.minimum(d[edges[:, 0]], d[edges[:, 1]]) < seg_radius.max() + tolerance + length) \
+            & (free[edges[:, 0]] | free[edges[:, 1]])
+        edges, length = edges[near], length[near]
         a, b = edges[:, 0], edges[:, 1]
         first, second = np.where(d[a] <= d[b], a, b), np.where(d[a] <= d[b], b, a)
         pick = np.where(free[first], first, second)  # the free endpoint nearer the pipe
-        for t in (0.25, 0.5, 0.75):
-            de, _, se = segment_distances((1 - t) * X[a] + t * X[b], segments, within=reach)
-            inside = (de < seg_radius[se] + tolerance) & free[pick]
-            hit[pick[inside]] = True
-            np.maximum.at(depth, pick[inside], (seg_radius[se] - de)[inside])
+        # the sample at t lies within t |e| of a and (1 - t) |e| of b: only those that can be inside a
+        # pipe by that bound are measured (all three samples of every near edge, in one query)
+        t = np.array([0.25, 0.5, 0.75])
+        lower = np.maximum(d[a][None] - t[:, None] * length[None], d[b][None] - (1 - t)[:, None] * length[None])
+        j, i = np.nonzero(lower < seg_radius.max() + tolerance)
+        de, _, se = segment_distances((1 - t[j, None]) * X[a[i]] + t[j, None] * X[b[i]], segments, within=reach)
+        inside = de < seg_radius[se] + tolerance
+        hit[pick[i][inside]] = True
+        np.maximum.at(depth, pick[i][inside], (seg_radius[se] - de)[inside])
     direction = (X - c) / np.maximum(d, 1e-300)[:, None]
     projected = np.where(hit[:, None], c + R[:, None] * direction, X)
     touched = np.zeros(hit.shape, bool)

@@ -24,7 +24,8 @@ from ..solve.solution import Solution
 from .contact import path_depth, project_to_pipes, segment_distances
 from .scene import MachineScene
 
-__all__ = ["Sensor", "DeflationResult", "DeflationError", "deflate", "height_at", "panel_load", "MachineRun"]
+__all__ = ["Sensor", "Inflation", "DeflationResult", "DeflationError", "deflate", "height_at", "panel_load",
+           "MachineRun"]
 
 
 class DeflationError(RuntimeError):
@@ -43,6 +44,35 @@ class Sensor:
     height: float
     p_limit: float = -5000.0
     tol: float = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Inflation:
+    """The inflation of a run (:meth:`MachineRun.inflate`), kept so that a later run can replay it.
+
+    The inflated membrane depends on the membrane, its material and loads, and the schedule's
+    inflation pressures, never on the supports (it clears them). A later :func:`deflate` of a
+    scene with the same ``key`` but other supports replays these states instead of solving them
+    again, testing each against its own supports, as a run from scratch does, and solves on
+    where the replay ends. It also restores the carried Cholesky factor
+    (:class:`~flexmold_jax.solve.FactorReuse`) as the inflation left it, so the deflation that
+    follows takes the same path, to the last digit, as one from scratch.
+
+    Attributes:
+        key: what the states depend on (membrane, material, loads, tolerances, schedule, contact).
+        states: ((p, Solution, carried), ...): every inflation solve of the doubling sequence in
+            order (pressure, Pa), with a snapshot of the carried factor it left (or None).
+    """
+
+    key: tuple
+    states: tuple
+
+
+def inflation_key(scene: MachineScene) -> tuple:
+    """What the inflation of ``scene`` depends on (:attr:`Inflation.key`)."""
+    sc = scene.schedule
+    return (scene.membrane, scene.material, scene.gravity, scene.panel_weight, scene.panel_half_size, scene.bending,
+            scene.tol, scene.contact, sc.inflate_pressure, sc.max_inflate_pressure)
 
 
 @dataclass(frozen=True)
@@ -67,6 +97,7 @@ class DeflationResult:
             ``stuck`` (k, 3) where they stick, ``touched`` (k,) bool: stuck at their
             path's first touch (else radially), ``start``: the load step's start state
             (x, p, pinned)); else None.
+        inflation: the run's :class:`Inflation` (pass it to a later :func:`deflate`).
     """
 
     solution: Solution
@@ -79,6 +110,7 @@ class DeflationResult:
     timings: dict = field(default_factory=dict)
     sensor_height: float | None = None
     history: tuple | None = None
+    inflation: Inflation | None = None
 
     @property
     def x(self) -> np.ndarray:
@@ -145,6 +177,7 @@ class MachineRun:
         self.curve = np.full(self.mesh.n_vertices, -1)
         self.events, self.steps = [], []
         self.history = [] if record else None  # DeflationResult.history
+        self.inflation = None  # set by inflate
         self.start = None  # (x, p, pinned) at the start of the current load step
         self.bar = None
         if progress:
@@ -159,19 +192,36 @@ class MachineRun:
     def distances(self, X):
         return segment_distances(X, self.segments, within=self.seg_radius.max() + 0.05)[0] - self.seg_radius.min()
 
-    def inflate(self) -> tuple[Solution, float]:
+    def inflate(self, prior: Inflation | None = None) -> tuple[Solution, float]:
+        """Inflate from the rest state, doubling the pressure until the membrane clears every support.
+
+        ``prior``: an :class:`Inflation` of the same membrane (``key``) to replay (see there).
+        Sets :attr:`inflation`. Returns (the inflated state, its pressure, Pa)."""
         sched = self.scene.schedule
+        key = inflation_key(self.scene)
+        if prior is not None and prior.key != key:
+            raise ValueError("the inflation to replay belongs to another membrane, material, load or schedule")
+        known = () if prior is None else prior.states
         p = sched.inflate_pressure
         pts = np.concatenate([s.array for s in self.scene.supports])
         R = self.seg_radius.max()
         x = self.mesh.V_rest  # each higher pressure starts from the last inflated state (continuation)
+        states = []
         while p <= sched.max_inflate_pressure:
-            sol = self.solve(x, p)
+            if len(states) < len(known):  # replayed: the solution and the factor it left carried
+                _, sol, carried = known[len(states)]
+                if self.reuse is not None:
+                    self.reuse.restore(carried)
+            else:
+                sol = self.solve(x, p)
+                carried = None if self.reuse is None else self.reuse.snapshot()
+            states.append((p, sol, carried))
             if sol.converged:
                 x = sol.x
                 above = height_at(sol.x, self.mesh.F, pts[:, [0, 2]]) - pts[:, 1]
                 gap = self.distances(sol.x)
                 if np.all(above > R + sched.clearance) and np.all(gap[~self.pinned] > sched.clearance):
+                    self.inflation = Inflation(key, tuple(states)) if len(states) > len(known) else prior
                     return sol, p
             p *= 2
         raise DeflationError(f"inflation up to {sched.max_inflate_pressure:g} Pa does not clear the supports: they stand "
@@ -280,11 +330,11 @@ class MachineRun:
             self.bar.close()
         return DeflationResult(sol, self.pinned.copy(), self.curve.copy(), float(p), float(p_inflate),
                                tuple(self.events), tuple(self.steps), timings, sensor_height,
-                               None if self.history is None else tuple(self.history))
+                               None if self.history is None else tuple(self.history), self.inflation)
 
 
 def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, *,
-            progress: bool = False, record: bool = False) -> DeflationResult:
+            progress: bool = False, record: bool = False, inflation: Inflation | None = None) -> DeflationResult:
     """Run the machine: inflate, then deflate onto the supports.
 
     Args:
@@ -295,6 +345,9 @@ def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, *,
         progress: tqdm bar over load steps.
         record: keep the contact history (``DeflationResult.history``) for
             :func:`~flexmold_jax.machine.history.support_tangent` (mode a).
+        inflation: the :class:`Inflation` of an earlier run on the same membrane
+            (``DeflationResult.inflation``), replayed instead of solved again: the same
+            result as a run from scratch, without the inflation's solves.
 
     Returns:
         :class:`DeflationResult`. Raises :class:`DeflationError` when the
@@ -306,7 +359,7 @@ def deflate(scene: MachineScene, p=None, sensor: Sensor | None = None, *,
         raise ValueError("record=True is not supported in sensor mode (its bisection rewinds the contact history)")
     t0 = time.perf_counter()
     run = MachineRun(scene, progress, record)
-    sol, p_inf = run.inflate()
+    sol, p_inf = run.inflate(inflation)
     t1 = time.perf_counter()
     if sensor is None:
         p_final = scene.pressure if p is None else float(p)

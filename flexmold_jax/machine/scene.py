@@ -28,7 +28,7 @@ Choices where the paper is ambiguous (each a config option):
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -36,7 +36,7 @@ import numpy as np
 from ..material import Material
 from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid
 
-__all__ = ["MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig", "MachineScene",
+__all__ = ["membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig", "MachineScene",
            "default_scene", "square_supports"]
 
 
@@ -142,6 +142,28 @@ def _across(P) -> int:
     """The axis (0: x, 2: z) across a board with centerline points P (m, 3): x for a board that
     runs along z (spans less in x than in z), z otherwise."""
     return 0 if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]) else 2
+
+
+@lru_cache(maxsize=8)
+def membrane_mesh(m: MembraneConfig) -> Mesh:
+    """The mesh of membrane config ``m`` (uniform, graded, or with bands), memoised by value.
+
+    A documented cache: the meshes of the 8 most recent configs are kept, so every scene of a
+    design (the start, each height, each verification) gets the same :class:`Mesh` object, and
+    the per-mesh caches behind it (topology, Hessian pattern, Newton systems: ``MeshCache``)
+    are built once. ``membrane_mesh.cache_clear()`` drops them.
+    """
+    if m.band_edge is not None:
+        xs = banded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge, m.band_x, m.band_edge)
+        zs = banded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge, m.band_z, m.band_edge)
+    elif m.coarse_edge is None or m.coarse_edge == m.edge:
+        nx = max(2, int(round(m.width / m.edge)) + 1)
+        nz = max(2, int(round(m.depth / m.edge)) + 1)
+        xs, zs = np.linspace(-m.width / 2, m.width / 2, nx), np.linspace(-m.depth / 2, m.depth / 2, nz)
+    else:
+        xs = graded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge)
+        zs = graded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge)
+    return grid(xs, zs, pattern=m.pattern)
 
 
 @dataclass(frozen=True)
@@ -334,21 +356,11 @@ class MachineScene:
         """R = r + h/2 of support i, m."""
         return self.supports[i].radius + self.material.h / 2
 
-    @cached_property
+    @property
     def mesh(self) -> Mesh:
-        """The membrane mesh (uniform or graded; boundary = clamp)."""
-        m = self.membrane
-        if m.band_edge is not None:
-            xs = banded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge, m.band_x, m.band_edge)
-            zs = banded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge, m.band_z, m.band_edge)
-        elif m.coarse_edge is None or m.coarse_edge == m.edge:
-            nx = max(2, int(round(m.width / m.edge)) + 1)
-            nz = max(2, int(round(m.depth / m.edge)) + 1)
-            xs, zs = np.linspace(-m.width / 2, m.width / 2, nx), np.linspace(-m.depth / 2, m.depth / 2, nz)
-        else:
-            xs = graded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge)
-            zs = graded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge)
-        return grid(xs, zs, pattern=m.pattern)
+        """The membrane mesh (uniform or graded; boundary = clamp): :func:`membrane_mesh` of ``membrane``,
+        so scenes that differ only in their supports share one mesh object (and the solver's caches)."""
+        return membrane_mesh(self.membrane)
 
     @property
     def segments(self):

@@ -16,6 +16,7 @@ instead of raising an opaque runtime error.
 """
 from __future__ import annotations
 
+import os
 from functools import partial
 
 import jax
@@ -26,9 +27,33 @@ import scipy.sparse.linalg as spla
 import sparsax
 
 __all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "unit_columns",
-           "symmetric_matvec", "cg_solve", "full_from_upper", "cholmod_solve", "klu_solve"]
+           "symmetric_matvec", "cg_solve", "full_from_upper", "cholmod_solve", "klu_solve", "BLAS_THREADS",
+           "set_blas_threads"]
 
 METHODS = ("cholmod", "klu", "scipy", "cg")
+
+
+BLAS_THREADS = int(os.environ.get("FLEXMOLD_BLAS_THREADS", "1"))
+"""Threads of sparsax's bundled OpenBLAS set on import (``FLEXMOLD_BLAS_THREADS``, default 1)."""
+
+
+def set_blas_threads(n: int) -> int:
+    """Limit the OpenBLAS bundled with sparsax (CHOLMOD's BLAS) to ``n`` threads, process-wide.
+
+    Returns how many BLAS libraries of sparsax were found and set (0 where sparsax
+    links no OpenBLAS of its own, e.g. a build against a system BLAS).
+    """
+    if n < 1:
+        raise ValueError(f"BLAS threads must be at least 1, found {n}")
+    from threadpoolctl import ThreadpoolController
+    libs = [c for c in ThreadpoolController().lib_controllers
+            if c.internal_api == "openblas" and "sparsax" in os.path.basename(os.path.dirname(c.filepath))]
+    for c in libs:
+        c.set_num_threads(n)
+    return len(libs)
+
+
+set_blas_threads(BLAS_THREADS)
 
 
 class NotPositiveDefinite(ArithmeticError):

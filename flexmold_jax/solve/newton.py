@@ -10,6 +10,8 @@ fails; an integer ramps in that many equal steps.
 """
 from __future__ import annotations
 
+import copy
+
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -139,6 +141,14 @@ class FactorReuse:
     fresh: bool = False  # set when the next step must factor anew
     _Y: object = None  # (n_sys, k) the factor's solves A^-1 E for k rows pinned since, by row
     _rows: object = None  # (k,) sorted
+
+    def snapshot(self) -> "FactorReuse":
+        """A copy of what is carried now (its arrays are shared: they are replaced, never changed in place)."""
+        return copy.copy(self)
+
+    def restore(self, snapshot: "FactorReuse") -> None:
+        """Carry again what ``snapshot`` (from :meth:`snapshot`) carried."""
+        self.__dict__.update(snapshot.__dict__)
 
     def carry(self, values, system, pinned):
         """Carry a new factor (of ``values``, made with the system rows ``pinned``)."""
