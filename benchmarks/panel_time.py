@@ -1,10 +1,11 @@
 """Where a panel's design spends its time: phases, deflations and their counts, compile time.
 
     python benchmarks/panel_time.py [--panels TP1 TP3 TP4] [--design KEY=VALUE ...] [--label NAME]
-                                    [--cache DIR | --no-cache] [--out benchmarks/results/panel_time.json]
+                                    [--cache DIR | --no-cache] [--keep DIR] [--out benchmarks/results/panel_time.json]
 
 Designs each panel with ``experiments/configs/<panel>.toml`` exactly as ``flexmold design`` does
-(:func:`~flexmold_jax.experiment.run_design`, into a temporary folder, figures included) and
+(:func:`~flexmold_jax.experiment.run_design`, into a temporary folder or ``--keep DIR/<panel>``,
+figures included) and
 records, beside the end-to-end wall time:
 
 * the design's phases (``DesignResult.timings``: Weingarten, the start, steps, extraction,
@@ -37,7 +38,7 @@ import jax
 import jax.monitoring
 
 import flexmold_jax as fm
-from flexmold_jax.experiment import load_design_config, run_design
+from flexmold_jax.experiment import design_overrides, load_design_config, run_design
 from flexmold_jax.output.files import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,8 +57,11 @@ class Counter:
         self._inside = None  # the counts of the deflation running now
 
     def wrap(self, module: str, name: str, key: str, deflation_label: str | None = None):
-        """Replace ``module.name`` by a counting wrapper (a deflation also gets a record of its own)."""
+        """Replace ``module.name`` (``name`` may be ``Class.method``) by a counting wrapper (a
+        deflation also gets a record of its own)."""
         mod = importlib.import_module(module)
+        *owner, name = name.split(".")
+        mod = getattr(mod, owner[0]) if owner else mod
         fn = getattr(mod, name)
 
         def wrapped(*a, **k):
@@ -99,20 +103,10 @@ def instrument() -> Counter:
     c.wrap("flexmold_jax.design.rounds", "deflate", "deflate", deflation_label="verification")
     c.wrap("flexmold_jax.machine.deflate", "newton_solve", "newton_solve")
     c.wrap("flexmold_jax.machine.contact", "segment_distances", "contact_query")
-    for mod in ("icp", "step", "metrics", "pressure", "optimizers"):
-        c.wrap(f"flexmold_jax.design.{mod}", "closest_points", "closest_points")
+    c.wrap("flexmold_jax.design.objective", "MembraneIndex.closest", "closest_points")
+    c.wrap("flexmold_jax.design.objective", "MembraneIndex.__init__", "membrane_index")
     c.listen()
     return c
-
-
-def parse_overrides(items):
-    """``KEY=VALUE`` design options (TOML values) -> dict."""
-    import tomllib
-    out = {}
-    for item in items or ():
-        key, _, value = item.partition("=")
-        out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
-    return out
 
 
 def markdown(records) -> str:
@@ -140,21 +134,24 @@ def main():
     ap.add_argument("--label", default="", help="a name for these runs in the JSON and the table")
     ap.add_argument("--cache", type=Path, default=None, help="compilation cache folder (default: the command's)")
     ap.add_argument("--no-cache", action="store_true", help="run without the compilation cache")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="write each design to KEEP/<panel>/ (default: a temporary folder, deleted)")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     if not args.no_cache:
         fm.enable_compilation_cache(args.cache)
     for panel in args.panels:
         cfg = load_design_config(ROOT / "experiments" / "configs" / f"{panel.lower()}.toml")
-        over = parse_overrides(args.design)
+        over = design_overrides(args.design, cfg.design)
         if over:
             cfg = dataclasses.replace(cfg, design=dataclasses.replace(cfg.design, **over))
         count = instrument()
         with tempfile.TemporaryDirectory() as tmp:
+            folder = Path(tmp) if args.keep is None else args.keep / panel
             t = time.perf_counter()
-            summary = run_design(cfg, tmp, progress=False)
+            summary = run_design(cfg, folder, progress=False)
             wall = time.perf_counter() - t
-            metrics = json.loads((Path(tmp) / "metrics.json").read_text())
+            metrics = json.loads((folder / "metrics.json").read_text())
         totals = collections.Counter()
         for d in count.deflations:
             totals.update({k: v for k, v in d.items() if isinstance(v, int) and k != "load_steps"})

@@ -134,25 +134,6 @@ def build(results: Path, panels) -> dict:
     return rows
 
 
-def design_overrides(items, design) -> dict:
-    """``["key=value", ...]`` -> {field: value} for the DesignOptions ``design`` (values parsed as TOML)."""
-    import dataclasses
-    import tomllib
-
-    names = {f.name for f in dataclasses.fields(design)}
-    out = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or key.strip() not in names:
-            raise ValueError(f"--design {item!r}: expected KEY=VALUE with KEY one of {sorted(names)}")
-        try:
-            value = tomllib.loads(f"v = {text}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text  # a bare word: a string
-        out[key.strip()] = tuple(value) if isinstance(value, list) else value
-    return out
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -185,7 +166,7 @@ def main(argv=None) -> int:
         if results is None:
             import dataclasses
 
-            from flexmold_jax.experiment import load_design_config, run_design
+            from flexmold_jax.experiment import design_overrides, load_design_config, run_design
             results = args.out
             for panel in args.panels or PANELS:
                 cfg = load_design_config(args.configs / f"{panel.lower()}.toml")

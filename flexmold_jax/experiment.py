@@ -14,7 +14,7 @@ A *design* config names one target panel, the machine and the design options::
     [machine.material]      # E, nu, h, rho;  also [machine.schedule], [machine.contact]
 
     [design]                # DesignOptions fields; left out: the recommended settings
-    rounds = 5
+    rounds = 2
     [design.weingarten]     # WeingartenOptions fields
     [design.ablation]       # Ablations fields (variants kept for ablations)
 
@@ -50,7 +50,7 @@ from .machine.scene import ContactConfig, MachineScene, MaterialConfig, Membrane
 from .output import write_design, write_json
 
 __all__ = ["PanelConfig", "MachineConfig", "OutConfig", "DesignConfig", "FacadeConfig", "load_design_config",
-           "load_facade_config", "config_kind", "design_options_from_dict", "run_design",
+           "design_overrides", "load_facade_config", "config_kind", "design_options_from_dict", "run_design",
            "design_panel_task", "run_facade", "summarize_design", "facade_markdown", "facade_panel_names"]
 
 
@@ -325,6 +325,24 @@ def summarize_design(design, label: str, seconds: float | None = None) -> dict:
                 metrics={k: _short(v) for k, v in metrics.items()},
                 timings_s={k: float(v) for k, v in design.timings.items()},
                 seconds=seconds)
+
+
+def design_overrides(items, design) -> dict:
+    """``["key=value", ...]`` -> {field: value} for the DesignOptions ``design`` (values parsed as TOML)."""
+    import tomllib
+
+    names = {f.name for f in dataclasses.fields(design)}
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key.strip() not in names:
+            raise ValueError(f"--design {item!r}: expected KEY=VALUE with KEY one of {sorted(names)}")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text  # a bare word: a string
+        out[key.strip()] = tuple(value) if isinstance(value, list) else value
+    return out
 
 
 def _config_record(config) -> dict:

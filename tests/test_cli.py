@@ -139,8 +139,10 @@ def test_shipped_config_parses(path):
         assert cfg.design.icp is False
     if path.stem == "ablation_membrane_only":
         assert cfg.machine.bending is False
-    if path.stem in ("tp1", "tp3", "tp4"):  # the recommended settings are the library's defaults
+    if path.stem in ("tp1", "tp3"):  # the recommended settings are the library's defaults
         assert cfg.design == DesignOptions() and cfg.machine == experiment.MachineConfig()
+    if path.stem == "tp4":  # ... but for the board height, which the config gives (the search's result)
+        assert cfg.design == DesignOptions(h0=0.125) and cfg.machine == experiment.MachineConfig()
 
 
 def test_a_config_naming_only_the_panel_starts_where_the_python_defaults_start(tmp_path):
@@ -447,14 +449,12 @@ def test_reproduce_table1_from_results(tmp_path):
     assert mod.main(["--from-results", str(tmp_path / "nothing"), "--out", str(tmp_path / "t")]) == 2
 
 
-def test_reproduce_table1_design_overrides():
-    spec = importlib.util.spec_from_file_location("reproduce_table1", ROOT / "experiments" / "reproduce_table1.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_design_overrides_parse_keys_and_toml_values():
+    """``--design KEY=VALUE`` of experiments/reproduce_table1.py and benchmarks/panel_time.py."""
     d = DesignOptions()
-    got = mod.design_overrides(["trust_radius=0.002", "rounds=3", "h0=eq7", "p_bounds=[-2000, -300]"], d)
+    got = experiment.design_overrides(["trust_radius=0.002", "rounds=3", "h0=eq7", "p_bounds=[-2000, -300]"], d)
     assert got == dict(trust_radius=0.002, rounds=3, h0="eq7", p_bounds=(-2000, -300))
     DesignOptions(**got)  # valid options
     for bad in ("trust_radiu=1", "rounds"):
         with pytest.raises(ValueError, match="KEY=VALUE"):
-            mod.design_overrides([bad], d)
+            experiment.design_overrides([bad], d)

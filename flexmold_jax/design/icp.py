@@ -8,7 +8,7 @@ point-to-plane objective (Chen and Medioni 1992; paper Eq. 13)
 
 where ``x_i`` is the closest membrane point to ``R y_i + t`` and ``n_i`` the unit
 normal of its face. Each iteration recomputes the correspondences
-(:func:`flexmold_jax.design.objective.closest_points`), solves the linearised
+(:class:`flexmold_jax.design.objective.MembraneIndex`), solves the linearised
 (small-angle Gauss-Newton) least squares for the pose increment, and accepts the
 step only if D does not increase (halving it otherwise).
 
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .objective import closest_points
+from .objective import MembraneIndex
 
 __all__ = ["IcpResult", "icp_pose", "project_to_rotation", "rotation_exp"]
 
@@ -77,11 +77,12 @@ def project_to_rotation(M) -> np.ndarray:
     return U @ S @ Vt
 
 
-def _residuals(x, F, points, R, t):
+def _residuals(index: MembraneIndex, points, R, t):
     """Point-to-plane residuals r (k,), m, unit normals n (k, 3) and posed points R y (k, 3)."""
+    x, F = index.x, index.F
     Ry = points @ R.T
     p = Ry + t
-    corr = closest_points(x, F, p)
+    corr = index.closest(p)
     face, bary = np.asarray(corr.face), np.asarray(corr.bary)
     tri = x[F[face]]
     xc = np.einsum("ij,ijk->ik", bary, tri)
@@ -142,7 +143,8 @@ def icp_pose(x, F, points, R0, t0, weights=None, *, iterations: int = 50, tol: f
     paper = dofs == "paper"
     omega = np.zeros(3)  # paper mode: R = exp([omega]) R0, omega[1] = 0
     R, t = project_to_rotation(R0), t0.copy()
-    r, n, Ry = _residuals(x, F, P, R, t)
+    index = MembraneIndex(x, F)  # the membrane is static: one k-d tree for every pose tried
+    r, n, Ry = _residuals(index, P, R, t)
     D = float(w @ r**2)
     history, accepted = [D], 0
     sw = np.sqrt(w)
@@ -161,7 +163,7 @@ def icp_pose(x, F, points, R0, t0, weights=None, *, iterations: int = 50, tol: f
             else:
                 R_new = project_to_rotation(rotation_exp(step[:3]) @ R)
                 t_new = t + step[3:]
-            r_new, n_new, Ry_new = _residuals(x, F, P, R_new, t_new)
+            r_new, n_new, Ry_new = _residuals(index, P, R_new, t_new)
             D_new = float(w @ r_new**2)
             if D_new <= D:
                 break

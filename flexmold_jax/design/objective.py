@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Correspondence", "closest_points", "point_to_plane", "point_to_point", "closest_point_on_triangles"]
+__all__ = ["Correspondence", "MembraneIndex", "closest_points", "point_to_plane", "point_to_point", "closest_point_on_triangles"]
 
 
 @jax.tree_util.register_dataclass
@@ -75,27 +75,44 @@ def _edge(i, j, s):
     return b
 
 
-def closest_points(x, F, points, candidates: int = 12) -> Correspondence:
-    """Closest points on the triangle mesh (x (n, 3), F (m, 3)) to (k, 3) points.
+class MembraneIndex:
+    """Closest-point queries on one membrane state (x (n, 3), F (m, 3)): the k-d tree of its face
+    centroids, built once and queried as often as needed (ICP queries the same membrane under
+    every pose it tries). Read-only after construction."""
 
-    Candidate faces are the ``candidates`` faces with nearest centroids (a
-    k-d tree); the exact point-triangle projection picks the best of them.
-    """
-    x, F, P = np.asarray(x).reshape(-1, 3), np.asarray(F), np.asarray(points, dtype=np.float64)
-    if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
-        raise ValueError(f"points must be finite with shape (k, 3), found {P.shape}")
-    k = min(candidates, F.shape[0])
-    _, cand = cKDTree(x[F].mean(axis=1)).query(P, k=k)
-    cand = cand.reshape(P.shape[0], k)
-    best_d, best_f, best_b = np.full(P.shape[0], np.inf), np.zeros(P.shape[0], np.int64), np.zeros((P.shape[0], 3))
-    for c in range(k):
-        f = cand[:, c]
-        tri = x[F[f]]
-        b = closest_point_on_triangles(P, tri[:, 0], tri[:, 1], tri[:, 2])
-        d = np.linalg.norm(np.einsum("ij,ijk->ik", b, tri) - P, axis=1)
-        better = d < best_d
-        best_d[better], best_f[better], best_b[better] = d[better], f[better], b[better]
-    return Correspondence(jnp.asarray(best_f), jnp.asarray(best_b))
+    def __init__(self, x, F):
+        self.x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+        self.F = np.asarray(F)
+        self.tree = cKDTree(self.x[self.F].mean(axis=1))
+
+    def closest(self, points, candidates: int = 12) -> Correspondence:
+        """Closest points on the membrane to (k, 3) points.
+
+        Candidate faces are the ``candidates`` faces with nearest centroids; the exact
+        point-triangle projection picks the best of them.
+        """
+        x, F, P = self.x, self.F, np.asarray(points, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
+            raise ValueError(f"points must be finite with shape (k, 3), found {P.shape}")
+        k = min(candidates, F.shape[0])
+        _, cand = self.tree.query(P, k=k)
+        cand = cand.reshape(P.shape[0], k)
+        best_d, best_f, best_b = np.full(P.shape[0], np.inf), np.zeros(P.shape[0], np.int64), np.zeros((P.shape[0], 3))
+        for c in range(k):
+            f = cand[:, c]
+            tri = x[F[f]]
+            b = closest_point_on_triangles(P, tri[:, 0], tri[:, 1], tri[:, 2])
+            d = np.linalg.norm(np.einsum("ij,ijk->ik", b, tri) - P, axis=1)
+            better = d < best_d
+            best_d[better], best_f[better], best_b[better] = d[better], f[better], b[better]
+        return Correspondence(jnp.asarray(best_f), jnp.asarray(best_b))
+
+
+def closest_points(x, F, points, candidates: int = 12) -> Correspondence:
+    """Closest points on the triangle mesh (x (n, 3), F (m, 3)) to (k, 3) points
+    (:meth:`MembraneIndex.closest` of a new index; build a :class:`MembraneIndex` to query one
+    membrane several times)."""
+    return MembraneIndex(x, F).closest(points, candidates)
 
 
 def _closest_and_normal(x, F, corr: Correspondence):

@@ -95,7 +95,9 @@ class DesignOptions:
     Attributes:
         rounds: design rounds. Each round runs local-global steps on the frozen-contact
             model, extracts the curves and re-simulates the machine from scratch (the
-            verification); the next round starts from that machine state.
+            verification); the next round starts from that machine state. Two, because each
+            round costs a deflation (about 35 s on the default mesh) and the third to fifth
+            gained 0.001-0.016 mm on TP1, TP3 and TP4 (docs/design.md, "round by round").
         max_steps: local-global steps per round at most.
         trust_radius: how far, m, a centerline node may move in one round (None or 0: no
             limit). A round whose verification is no better than the best so far is
@@ -121,9 +123,6 @@ class DesignOptions:
         max_h0: highest centroid height Eq. 7 may give, m.
         h0_step: height change per try of the search, m.
         h0_range: (lowest, highest) centroid height the search may try, m.
-        h0_search_mesh: where the search tries its heights: "coarse" (the membrane without its
-            bands first, then the design's mesh from the height found there; a banded mesh
-            only) or "design" (every height on the design's own mesh).
         icp: fit the panel pose (the local step).
         target_samples: target points per side of the panel's parameter grid (D, Eq. 13).
         optimize_pressure: find p* (Eq. 11); False keeps the scene's pressure.
@@ -142,7 +141,7 @@ class DesignOptions:
         progress: tqdm bars.
     """
 
-    rounds: int = 5
+    rounds: int = 2
     max_steps: int = 15
     trust_radius: float | None = 0.001
     final_trust_radius: float | None = None
@@ -158,7 +157,6 @@ class DesignOptions:
     max_h0: float = 0.05
     h0_step: float = 0.025
     h0_range: tuple[float, float] = (-0.1, 0.125)
-    h0_search_mesh: Literal["coarse", "design"] = "coarse"
     icp: bool = True
     target_samples: int = 41
     optimize_pressure: bool = True
@@ -201,8 +199,6 @@ class DesignOptions:
         _need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
                                                 and np.isfinite(self.h0)),
               f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")
-        _need(self.h0_search_mesh in ("coarse", "design"),
-              f"h0_search_mesh must be 'coarse' or 'design', found {self.h0_search_mesh!r}")
         _need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
         _need(self.h0_step > 0, f"h0_step must be a positive length in m, found {self.h0_step}")
         _need(self.h0 != "search" or self.optimize_pressure,

@@ -81,27 +81,10 @@ def _lifted(scene: MachineScene, target: Target, dy: float):
 def height_search(scene: MachineScene, target: Target, opts: DesignOptions):
     """The boards' height for ``h0 = "search"`` (module docstring), from the supports of ``scene``.
 
-    With ``opts.h0_search_mesh = "coarse"`` and a banded mesh, the heights are first tried on
-    the membrane without its bands (the graded 10/30 mm grid: a few seconds a deflation instead
-    of half a minute), and the search goes on from the height found there on the design's own
-    mesh, which usually confirms it with its first deflation.
-
     Returns (deflation, model, state, scene, records) of the height chosen; ``records`` as
-    ``DesignResult.h0_search`` (those of the coarse mesh marked ``mesh = "coarse"``). A failed
-    deflation at the first height is raised; at a later one it ends the search.
+    ``DesignResult.h0_search``. A failed deflation at the first height is raised; at a
+    later one it ends the search. Every height replays the first one's inflation.
     """
-    if opts.h0_search_mesh == "design" or scene.membrane.band_edge is None:
-        return _search(scene, target, opts)
-    coarse = dataclasses.replace(scene, membrane=dataclasses.replace(scene.membrane, band_edge=None))
-    *_, tried = _search(coarse, target, opts)
-    lift = chosen_lift(tried)
-    sc, tg = _lifted(scene, target, lift)
-    first, model, state, sc, records = _search(sc, tg, opts, lift)
-    return first, model, state, sc, tuple(dict(r, mesh="coarse", chosen=False) for r in tried) + records
-
-
-def _search(scene: MachineScene, target: Target, opts: DesignOptions, offset: float = 0.0):
-    """The height search on the mesh of ``scene`` (its supports lifted by ``offset`` already, m)."""
     lo, hi = opts.p_bounds
     base = support_height(scene)
     records, best, lift, direction, inflation = [], None, 0.0, 0.0, None
@@ -113,12 +96,11 @@ def _search(scene: MachineScene, target: Target, opts: DesignOptions, offset: fl
         except (ValueError, ArithmeticError, RuntimeError) as err:
             if best is None:
                 raise
-            records.append(dict(lift_m=offset + lift, error=str(err).splitlines()[0], chosen=False))
+            records.append(dict(lift_m=lift, error=str(err).splitlines()[0], chosen=False))
             break
         D = model.objective(state.x, state.target)
         mae = table1_metrics(state.x, sc.mesh.F, state.target.posed)["mae_mm"]
-        records.append(dict(lift_m=offset + lift, p_star_pa=float(state.p), D=float(D), mae_mm=float(mae),
-                            chosen=False))
+        records.append(dict(lift_m=lift, p_star_pa=float(state.p), D=float(D), mae_mm=float(mae), chosen=False))
         if best is not None and not D < best[-1]:
             break
         best = (first, model, state, sc, len(records) - 1, D)
