@@ -217,7 +217,7 @@ def test_max_restarts_ends_the_run(reachable, start_deflation, monkeypatch):
     so halving the radius alone would repeat the discarded round)."""
     _, start, target = reachable
     same = start_deflation
-    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False: same)
+    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False, inflation=None: same)
     opts = gn(rounds=6, trust_radius=1e-2, verify=True, max_steps=1)
     design = optimize_supports(start, target, opts)
     verified = [r["verification"]["mae_mm"] for r in design.rounds]
@@ -235,7 +235,7 @@ def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, start_de
     _, start, target = reachable
     off = start_deflation
     shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
-    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False: dataclasses.replace(
+    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False, inflation=None: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
     opts = gn(rounds=6, trust_radius=1e-3, verify=True, round_tol=0.05, max_steps=1)
     verified = [r["verification"]["mae_mm"] for r in optimize_supports(start, target, opts).rounds]
@@ -251,7 +251,7 @@ def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, start_
     _, start, target = reachable
     off = start_deflation
     shares = iter([1.0, 0.5, 0.3, 0.2])  # the start's deflation, then one per round
-    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False: dataclasses.replace(
+    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False, inflation=None: dataclasses.replace(
         off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
     opts = gn(rounds=3, trust_radius=1e-2, final_trust_radius=2e-4, verify=True, max_steps=1)
     rounds = optimize_supports(start, target, opts).rounds
@@ -268,7 +268,7 @@ def _optax_run(reachable, start_deflation, monkeypatch, optimizer="lbfgs", learn
     _, start, target = reachable
     ablation = Ablations(optimizer=optimizer, learning_rate=learning_rate, parametrization="vertex",
                          contact_motion="rigid")
-    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False: start_deflation)
+    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False, inflation=None: start_deflation)
     return optimize_supports(start, target, gn(verify=False, ablation=ablation, **dict(OPTAX, **kw)))
 
 

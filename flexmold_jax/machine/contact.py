@@ -60,30 +60,21 @@ def _closest_on_segments(X, A, B):
     return jnp.sqrt(jnp.sum((X - c) ** 2, axis=1)), c, s
 
 
-def _polyline_boxes(segments):
-    """[(lo (3,), hi (3,)), ...]: the bounding box of each run of connected segments (S, 2, 3), m."""
-    breaks = np.nonzero(np.any(segments[1:, 0] != segments[:-1, 1], axis=1))[0] + 1
-    return [(g.reshape(-1, 3).min(0), g.reshape(-1, 3).max(0)) for g in np.split(segments, breaks)]
-
-
 def segment_distances(X, segments, within: float | None = None):
     """Distances of points X (n, 3) to segments (S, 2, 3): (d (n,), closest (n, 3), segment id (n,)).
 
-    With ``within`` (m), only points that lie within ``within`` of the bounding box of
-    one of the polylines (runs of consecutive segments) are measured exactly, against
-    every segment; the others, farther than ``within`` from every segment, get d = inf
-    (closest point and segment id 0). Queries are padded to power-of-two sizes, so the
-    jitted kernel compiles for a handful of shapes only.
+    With ``within`` (m), only points whose distance to the segments' bounding box
+    is below it are measured exactly; the others get d = inf (closest point and
+    segment id 0). Queries are padded to power-of-two sizes, so the jitted kernel
+    compiles for a handful of shapes only.
     """
     X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
     n = X.shape[0]
     d, c, s = np.full(n, np.inf), np.zeros((n, 3)), np.zeros(n, dtype=np.int64)
     idx = np.arange(n)
-    if within is not None:  # the boards' boxes: the panel inside the ring of boards is not measured
-        near = np.zeros(n, bool)
-        for lo, hi in _polyline_boxes(segments):
-            near |= np.all((X >= lo - within) & (X <= hi + within), axis=1)
-        idx = np.nonzero(near)[0]
+    if within is not None:
+        lo, hi = segments.reshape(-1, 3).min(0) - within, segments.reshape(-1, 3).max(0) + within
+        idx = np.nonzero(np.all((X >= lo) & (X <= hi), axis=1))[0]
     if idx.size == 0:
         return d, c, s
     A, B = jnp.asarray(segments[:, 0]), jnp.asarray(segments[:, 1])
