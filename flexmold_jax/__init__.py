@@ -5,9 +5,12 @@ Fabrication" (ACM TOG 2024) in JAX.
 
 Importing this package turns on JAX's float64 mode (``jax_enable_x64``): every
 solver path works in double precision, since equilibria are resolved to 1e-8 m
-on a 0.66 m membrane, where float32 is not enough. This is the package's one
-global switch on import; JAX's persistent compilation cache is opt-in
-(:func:`enable_compilation_cache`, which the ``flexmold`` command turns on).
+on a 0.66 m membrane, where float32 is not enough. It also limits the OpenBLAS
+that sparsax bundles (CHOLMOD's BLAS, and only it) to one thread
+(``FLEXMOLD_BLAS_THREADS``; :func:`flexmold_jax.solve.linear.set_blas_threads`), the
+faster choice on 2 cores. These are the package's two switches on import; JAX's
+persistent compilation cache is opt-in (:func:`enable_compilation_cache`, which the
+``flexmold`` command turns on).
 
 Units are SI (m, Pa, N, kg), y is up, positions flatten as [x0, y0, z0, x1, ...].
 

@@ -62,10 +62,15 @@ class Inflation:
         key: what the states depend on (membrane, material, loads, tolerances, schedule, contact).
         states: ((p, Solution, carried), ...): every inflation solve of the doubling sequence in
             order (pressure, Pa), with a snapshot of the carried factor it left (or None).
+        mesh: the :class:`~flexmold_jax.mesh.Mesh` they were solved on. The carried factor
+            belongs to that mesh's Newton system, so a run on another mesh object of the same
+            config (one :func:`~flexmold_jax.machine.scene.membrane_mesh` has since dropped)
+            solves its inflation anew.
     """
 
     key: tuple
     states: tuple
+    mesh: object = None
 
 
 def inflation_key(scene: MachineScene) -> tuple:
@@ -201,7 +206,7 @@ class MachineRun:
         key = inflation_key(self.scene)
         if prior is not None and prior.key != key:
             raise ValueError("the inflation to replay belongs to another membrane, material, load or schedule")
-        known = () if prior is None else prior.states
+        known = () if prior is None or prior.mesh is not self.mesh else prior.states
         p = sched.inflate_pressure
         pts = np.concatenate([s.array for s in self.scene.supports])
         R = self.seg_radius.max()
@@ -221,7 +226,7 @@ class MachineRun:
                 above = height_at(sol.x, self.mesh.F, pts[:, [0, 2]]) - pts[:, 1]
                 gap = self.distances(sol.x)
                 if np.all(above > R + sched.clearance) and np.all(gap[~self.pinned] > sched.clearance):
-                    self.inflation = Inflation(key, tuple(states)) if len(states) > len(known) else prior
+                    self.inflation = Inflation(key, tuple(states), self.mesh) if len(states) > len(known) else prior
                     return sol, p
             p *= 2
         raise DeflationError(f"inflation up to {sched.max_inflate_pressure:g} Pa does not clear the supports: they stand "
