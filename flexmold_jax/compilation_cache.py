@@ -2,11 +2,11 @@
 
 A design compiles some 250-320 XLA programs: energies, gradients and Hessians on the membrane
 and on each interior sub-problem, the contact kernels, ICP, the Weingarten solve. On this 2-core
-machine that is 22-28 s of a TP1 design. A compiled program depends only on the function and
-its argument shapes, so a later run on the same machine mesh can load it from disk. It loads
-the same executable, so the results are bit-identical: TP1 with one design round took 168 s
-with an empty cache and 137 s with a filled one, to the same metrics in every digit
-(docs/results.md).
+machine that is 48 s of a TP1 design (tracing included). A compiled program depends only on the
+function and its argument shapes, so a later run on the same machine mesh can load it from disk.
+It loads the same executable, so the results are bit-identical: TP1's design took 161 s with an
+empty cache and 146 s with a filled one (10 s of tracing and loading), to the same metrics in
+every digit (docs/results.md).
 
 Importing ``flexmold_jax`` does not turn the cache on, because a library should not set up a
 process-wide cache. The ``flexmold`` command (``simulate``, ``design``, ``facade``),
