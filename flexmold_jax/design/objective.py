@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Correspondence", "MembraneIndex", "closest_points", "point_to_plane", "point_to_point", "closest_point_on_triangles"]
+__all__ = ["Correspondence", "MembraneIndex", "closest_points", "point_to_plane", "point_to_point",
+           "closest_point_on_triangles"]
 
 
 @jax.tree_util.register_dataclass

@@ -134,7 +134,8 @@ def parametrize(scene: MachineScene, x, curve, opts: DesignOptions, tangent=None
                                   shape=(cols.size, nodes0.shape[0])), sp.identity(3))
         B = np.asarray(P.T @ tangent[dof_index].reshape(-1, 3 * cols.size).T).T
     else:
-        follow = sp.block_diag([sp.csr_array(b) for b in contact_follow(normals[dof_index], ab.contact_motion)], format="csr")
+        blocks = contact_follow(normals[dof_index], ab.contact_motion)
+        follow = sp.block_diag([sp.csr_array(b) for b in blocks], format="csr")
         B = (follow @ sp.kron(A, sp.identity(3), format="csr")).tocsr()
     M = (sp.identity(L.shape[0]) + lam * L).tocsc()  # the Sobolev metric of Eq. 16
     smooth = smoothing_operator(L, lam) if lam > 0 else (lambda G: G)

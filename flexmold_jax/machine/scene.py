@@ -36,8 +36,8 @@ import numpy as np
 from ..material import Material
 from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid
 
-__all__ = ["membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig", "MachineScene",
-           "default_scene", "square_supports"]
+__all__ = ["membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
+           "MachineScene", "default_scene", "square_supports"]
 
 
 def _require(ok: bool, message: str):
