@@ -68,25 +68,21 @@ class Counter:
             if deflation_label is not None:
                 self._inside = collections.Counter()
             t = time.perf_counter()
-            try:
-                return (out := fn(*a, **k))
-            finally:
-                dt = time.perf_counter() - t
-                self.calls[key] += 1
-                self.seconds[key] += dt
-                if self._inside is not None and deflation_label is None:
-                    self._inside[key + "_calls"] += 1
-                    if hasattr(locals().get("out"), "stats"):  # a Newton solve
-                        self._inside["newton_iterations"] += out.iterations
-                        self._inside.update({s: v for s, v in out.stats.items() if isinstance(v, int)})
-                if deflation_label is not None:
-                    res = locals().get("out")
-                    self.deflations.append(dict(
-                        kind=deflation_label, wall_s=round(dt, 3),
-                        inflate_s=round(res.timings["inflate"], 3) if res is not None else None,
-                        load_steps=len(res.steps) if res is not None else None,
-                        pressure_pa=res.pressure if res is not None else None, **self._inside))
-                    self._inside = None
+            out = fn(*a, **k)
+            dt = time.perf_counter() - t
+            self.calls[key] += 1
+            self.seconds[key] += dt
+            if deflation_label is not None:
+                self.deflations.append(dict(kind=deflation_label, wall_s=round(dt, 3),
+                                            inflate_s=round(out.timings["inflate"], 3), load_steps=len(out.steps),
+                                            pressure_pa=out.pressure, **self._inside))
+                self._inside = None
+            elif self._inside is not None:
+                self._inside[key + "_calls"] += 1
+                if hasattr(out, "stats"):  # a Newton solve
+                    self._inside["newton_iterations"] += out.iterations
+                    self._inside.update({s: v for s, v in out.stats.items() if isinstance(v, int)})
+            return out
 
         setattr(mod, name, wrapped)
 
