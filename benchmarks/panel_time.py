@@ -46,7 +46,7 @@ OUT = ROOT / "benchmarks" / "results" / "panel_time.json"
 PANELS = ("TP1", "TP2", "TP3", "TP4")
 
 
-class Counter:
+class Recorder:
     """Calls and seconds of wrapped functions, and the deflations with what happened inside each."""
 
     def __init__(self):
@@ -93,8 +93,8 @@ class Counter:
         jax.monitoring.register_event_duration_secs_listener(on)
 
 
-def instrument() -> Counter:
-    c = Counter()
+def instrument() -> Recorder:
+    c = Recorder()
     c.wrap("flexmold_jax.design.search", "deflate", "deflate", deflation_label="start")
     c.wrap("flexmold_jax.design.rounds", "deflate", "deflate", deflation_label="verification")
     c.wrap("flexmold_jax.machine.deflate", "newton_solve", "newton_solve")

@@ -37,6 +37,7 @@ import math
 import os
 import platform
 import time
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -329,8 +330,6 @@ def summarize_design(design, label: str, seconds: float | None = None) -> dict:
 
 def design_overrides(items, design) -> dict:
     """``["key=value", ...]`` -> {field: value} for the DesignOptions ``design`` (values parsed as TOML)."""
-    import tomllib
-
     names = {f.name for f in dataclasses.fields(design)}
     out = {}
     for item in items:

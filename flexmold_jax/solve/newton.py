@@ -11,7 +11,6 @@ fails; an integer ramps in that many equal steps.
 from __future__ import annotations
 
 import copy
-
 import time
 from dataclasses import dataclass
 from functools import partial
