@@ -1,6 +1,7 @@
 """One verification deflation of a Table-1 design: where its time goes, and what it counts.
 
-    python benchmarks/deflation.py [--panel TP4] [--design DIR] [--label NAME] [--compare X.npy] [--save X.npy]
+    python benchmarks/deflation.py [--panel TP4] [--design DIR] [--layout strips|grid] [--warm] [--label NAME]
+                                   [--compare X.npy] [--save X.npy]
 
 Rebuilds the scene of a Table-1 design (``experiments/configs/<panel>.toml``, the support
 curves and p* of ``--design``, by default the stored result ``benchmarks/results/table1/<panel>/``
@@ -82,6 +83,11 @@ def main():
                     help="contact.exact_pins on (chord steps hold newly pinned DOFs exactly; the config's setting otherwise)")
     ap.add_argument("--chord-contraction", type=float,
                     help="contact.chord_contraction (the config's otherwise)")
+    ap.add_argument("--layout", choices=("strips", "grid"),
+                    help="membrane.layout, the refinement along the boards (the config's otherwise)")
+    ap.add_argument("--warm", action="store_true",
+                    help="deflate once untimed first: the record is then the warm time that a design's later "
+                         "verifications see (compiled programs and the mesh's caches in place)")
     ap.add_argument("--compare", type=Path, help="a membrane (n, 3) saved by --save: report the largest difference")
     ap.add_argument("--save", type=Path, help="save the final membrane (n, 3) here (.npy)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "deflation.json")
@@ -92,12 +98,17 @@ def main():
         scene = replace(scene, contact=replace(scene.contact, exact_pins=True))
     if args.chord_contraction is not None:
         scene = replace(scene, contact=replace(scene.contact, chord_contraction=args.chord_contraction))
+    if args.layout is not None:
+        scene = replace(scene, membrane=replace(scene.membrane, layout=args.layout))
     deflate_mod = importlib.import_module("flexmold_jax.machine.deflate")
     contact_mod = importlib.import_module("flexmold_jax.machine.contact")
     count = collections.Counter()
     _counting(deflate_mod, "newton_solve", count, "newton_solve")
     _counting(deflate_mod, "project_to_pipes", count, "contact_projection")
     _counting(contact_mod, "segment_distances", count, "segment_distances")
+    if args.warm:
+        fm.deflate(scene, p=p_star)
+        count.clear()
     t = time.perf_counter()
     res = fm.deflate(scene, p=p_star)
     total = time.perf_counter() - t
@@ -105,7 +116,7 @@ def main():
     design = design.resolve()
     record = dict(label=args.label, panel=args.panel,
                   design=str(design.relative_to(ROOT)) if design.is_relative_to(ROOT) else str(design),
-                  p_star_pa=p_star, n_vertices=int(scene.mesh.n_vertices),
+                  p_star_pa=p_star, n_vertices=int(scene.mesh.n_vertices), layout=scene.membrane.layout, warm=args.warm,
                   reuse_factor=scene.contact.reuse_factor, exact_pins=scene.contact.exact_pins,
                   chord_contraction=scene.contact.chord_contraction,
                   wall_s=total, phases_s=res.timings, load_steps=len(res.steps), contact_events=len(res.events),

@@ -5,12 +5,15 @@
 
 Each run deflates the default scene (four gently curved supports around a
 205 x 205 mm panel region, meeting at the corners unless ``--corner-gap`` says
-otherwise, p = -1000 Pa) on a graded mesh: EDGE (m) in the
-centre, growing to ``--coarse`` toward the clamp, and, with BAND (m), bands of
-that spacing across each support board (``membrane.band_edge``; "-" for none);
-STEP (Pa), PEN (m), PROJ ("path" or "radial") and PATTERN ("alternating" or
-"regular") set ``schedule.step``, ``schedule.max_penetration``,
-``contact.projection`` and ``membrane.pattern`` (empty: the defaults).
+otherwise, p = -1000 Pa) on a graded mesh: EDGE (m) in the centre, growing to
+``--coarse`` toward the clamp, refined across each support board as BAND says:
+``ACROSSxALONG`` (m) a strip along each board with that node spacing across and
+along it (``membrane.layout = "strips"``, ``band_edge``, ``band_along``; ACROSS
+alone: the default ``band_along``), ``gACROSS`` tensor-grid bands of that
+spacing (``layout = "grid"``), "-" no refinement. STEP (Pa), PEN (m), PROJ
+("path" or "radial") and PATTERN ("alternating" or "regular") set
+``schedule.step``, ``schedule.max_penetration``, ``contact.projection`` and
+``membrane.pattern`` (empty: the defaults).
 The error of a run is the distance of its panel-region vertices to the
 reference run's membrane (closest points on its triangles), mean and max in mm.
 Runs are cached as npz in ``benchmarks/results/resolution_runs/`` (gitignored),
@@ -31,9 +34,10 @@ from flexmold_jax.machine import ContactConfig, MembraneConfig, Schedule, deflat
 from flexmold_jax.output import atomic_path, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_RUNS = ["0.02:-", "0.01:-", "0.02:0.003", "0.02:0.002", "0.02:0.0015", "0.015:0.002", "0.01:0.002",
-                "0.02:0.002::0.0015", "0.02:0.002::0.0015:radial", "0.02:0.002::0.0001"]
-REFERENCE = "0.01:0.0015"
+DEFAULT_RUNS = ["0.02:-", "0.01:g0.002", "0.01:g0.0015", "0.01:0.002x0.02", "0.01:0.002x0.01", "0.01:0.002x0.0075",
+                "0.01:0.002x0.005", "0.015:0.002x0.005", "0.0075:0.002x0.005", "0.01:0.003x0.005", "0.01:0.0015x0.005",
+                "0.01:0.002x0.01::0.0015", "0.01:0.002x0.01::0.0015:radial"]
+REFERENCE = "0.005:0.001x0.005"
 # The study's deflations factor the Hessian at every Newton iteration (no carried factor), as the
 # stored resolution.json was made: its times compare meshes, not solver options.
 STUDY_CONTACT = dict(reuse_factor=False, exact_pins=False)
@@ -41,8 +45,11 @@ STUDY_CONTACT = dict(reuse_factor=False, exact_pins=False)
 
 def parse(spec: str, coarse: float):
     parts = spec.split(":") + [""] * 5
-    sched = Schedule()
-    return dict(edge=float(parts[0]), band_edge=None if parts[1] in ("-", "") else float(parts[1]),
+    sched, band = Schedule(), parts[1]
+    layout = "grid" if band.startswith("g") else "strips"
+    across, _, along = band.lstrip("g").partition("x")
+    return dict(edge=float(parts[0]), band_edge=None if band in ("-", "") else float(across), layout=layout,
+                band_along=float(along or MembraneConfig().band_along),
                 step=float(parts[2] or sched.step), max_penetration=float(parts[3] or sched.max_penetration),
                 projection=parts[4] or ContactConfig().projection, pattern=parts[5] or MembraneConfig().pattern,
                 coarse=max(coarse, float(parts[0])))
@@ -53,10 +60,11 @@ def run(spec: str, coarse: float, cache: Path, corner_gap: float = 0.0):
     c = parse(spec, coarse)
     scene = default_scene(supports=square_supports(corner_gap=corner_gap),
                           membrane=MembraneConfig(edge=c["edge"], coarse_edge=c["coarse"], band_edge=c["band_edge"],
-                                                  pattern=c["pattern"]),
+                                                  layout=c["layout"], band_along=c["band_along"], pattern=c["pattern"]),
                           schedule=Schedule(step=c["step"], max_penetration=c["max_penetration"]),
                           contact=ContactConfig(projection=c["projection"], **STUDY_CONTACT))
-    band = "none" if c["band_edge"] is None else f"{c['band_edge']:g}w{scene.membrane.band_half_width:g}"
+    band = ("none" if c["band_edge"] is None else
+            f"{c['layout']}{c['band_edge']:g}x{c['band_along']:g}w{scene.membrane.band_half_width:g}")
     path = cache / (f"run_{c['edge']:g}_{band}_{c['step']:g}_{c['max_penetration']:g}_"
                     f"{c['projection']}{'' if c['pattern'] == 'alternating' else '_' + c['pattern']}"
                     f"_coarse_{c['coarse']:g}_gap{corner_gap:g}.npz")
@@ -77,7 +85,7 @@ def default_run(cache: Path):
     Returns (scene, result with ``x`` and ``contact``, seconds, pinned (n,) bool: contacts and clamp).
     """
     m = MembraneConfig()
-    scene, res, t = run(f"{m.edge:g}:{m.band_edge:g}", m.coarse_edge, cache)
+    scene, res, t = run(f"{m.edge:g}:{m.band_edge:g}x{m.band_along:g}", m.coarse_edge, cache)
     assert scene.mesh.n_vertices == default_scene().mesh.n_vertices, "the cached run is not the default scene"
     return scene, res, t, np.asarray(res.contact) | scene.mesh.boundary_vertex
 
@@ -115,11 +123,11 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for banded, mark in ((False, "s"), (True, "o")):
-        r = [x for x in rows if (x["band_edge"] is not None) == banded]
+    kinds = dict(strips="strips along the boards", grid="tensor-grid bands", none="no refinement")
+    for kind, mark in zip(kinds, "osD"):
+        r = [x for x in rows if (x["layout"] if x["band_edge"] is not None else "none") == kind]
         if r:
-            ax.loglog([x["time_s"] for x in r], [x["mean_error_mm"] for x in r], mark,
-                      label="bands across the boards" if banded else "no bands")
+            ax.loglog([x["time_s"] for x in r], [x["mean_error_mm"] for x in r], mark, label=kinds[kind])
         for x in r:
             ax.annotate(x["run"], (x["time_s"], x["mean_error_mm"]), fontsize=6)
     ax.axhline(0.05, color="gray", lw=0.8, ls=":")

@@ -14,9 +14,11 @@ Conventions: vertex positions in metres, y is up, rest faces oriented so that
 the normal ``(x1 - x0) x (x2 - x0)`` points +y (for a flat sheet in the x-z
 plane); orientation must be consistent across every interior edge.
 
-Generators build rectangles in the x-z plane centred at the origin, with the
-vertex of grid node (i, j) (i along x, j along z) at index ``i * nz + j``,
-the same numbering as the LibShell reference data.
+Generators build rectangles in the x-z plane centred at the origin. The tensor
+grids number grid node (i, j) (i along x, j along z) as ``i * nz + j``, the
+same numbering as the LibShell reference data; :func:`strip_mesh` refines a
+graded grid along given curves (the support boards) with a constrained
+Delaunay triangulation (Shewchuk's Triangle).
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from functools import cached_property
 import numpy as np
 
 __all__ = ["Mesh", "MeshError", "MeshCache", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates",
-           "banded_coordinates"]
+           "banded_coordinates", "strip_mesh", "distance_to_polyline"]
 
 
 class MeshError(ValueError):
@@ -367,3 +369,117 @@ def banded_coordinates(length: float, fine_edge: float, fine_half: float, coarse
         return pos
 
     return np.concatenate([-side(-1.0)[:0:-1], side(1.0)])
+
+
+def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float, growth: float = 1.25,
+               min_angle: float = 10.0) -> Mesh:
+    """A graded grid refined in strips that follow ``lines`` (board-aligned, anisotropic).
+
+    Each line (a board's centerline in plan) gets a structured strip of nodes: offsets
+    ``-half_width .. half_width`` across it at spacing ``across``, stations along it at spacing
+    ``along``, refined to ``across`` where the strip crosses another strip (at the corners of a
+    frame of boards) and growing back at ``growth - 1`` per unit length. The strips reach
+    ``half_width`` beyond each end of their line. An earlier strip takes precedence where two
+    overlap. The background is the tensor grid ``xs`` x ``zs`` (its boundary is the clamp),
+    thinned where it comes within half its local spacing of a strip. The nodes are joined by
+    Triangle's constrained Delaunay triangulation of the rectangle, which adds nodes only where
+    a triangle would have an angle below ``min_angle`` (degrees; the strips' own cells, about
+    ``across`` x ``along``, stay). Unlike tensor bands, a strip costs nodes only along its own
+    board, whatever the board's direction.
+
+    Args:
+        xs, zs: (nx,), (nz,) increasing background coordinates, m (the rectangle's extent).
+        lines: sequence of (k_i, 2) polylines of (x, z) points, m, k_i >= 2.
+        across, along: node spacing across and along a strip, m.
+        half_width: how far a strip reaches either side of (and beyond the ends of) its line, m.
+        growth: spacing growth along a strip away from a crossing (per cell, as in the grids).
+        min_angle: Triangle's quality bound, degrees (<= 20 keeps the strips' cells).
+
+    Returns:
+        A validated :class:`Mesh` with faces +y; boundary = the rectangle.
+    """
+    import triangle
+    from scipy.spatial import cKDTree
+
+    xs, zs = np.asarray(xs, float), np.asarray(zs, float)
+    if not (0 < across <= along and half_width > 0 and growth >= 1 and 0 <= min_angle <= 20):
+        raise MeshError(f"need 0 < across <= along, half_width > 0, growth >= 1, 0 <= min_angle <= 20; found "
+                        f"{across}, {along}, {half_width}, {growth}, {min_angle}")
+    ends = [_extended(np.asarray(l, float), half_width) for l in lines]
+    half = np.array([xs[-1] - xs[0], zs[-1] - zs[0]]) / 2
+    centre = np.array([xs[-1] + xs[0], zs[-1] + zs[0]]) / 2
+    nodes = np.zeros((0, 2))
+    for i, line in enumerate(ends):
+        P = _strip_nodes(line, [o for j, o in enumerate(ends) if j != i], across, along, half_width, growth)
+        P = P[np.all(np.abs(P - centre) < half - 0.5 * across, axis=1)]
+        for earlier in ends[:i]:
+            P = P[distance_to_polyline(P, earlier) > half_width + 0.5 * across]
+        if len(nodes) and len(P):
+            P = P[cKDTree(nodes).query(P)[0] > 0.4 * across]
+        nodes = np.vstack([nodes, P])
+    X, Z = np.meshgrid(xs, zs, indexing="ij")
+    B = np.stack([X.ravel(), Z.ravel()], axis=1)
+    h = np.maximum.outer(np.diff(xs, append=xs[-1]) + np.diff(xs, prepend=xs[0]),
+                         np.diff(zs, append=zs[-1]) + np.diff(zs, prepend=zs[0])).ravel() / 2
+    grid_boundary = np.zeros(X.shape, bool)
+    grid_boundary[[0, -1], :] = grid_boundary[:, [0, -1]] = True
+    grid_boundary = grid_boundary.ravel()
+    keep = np.ones(len(B), bool)
+    for line in ends:
+        keep &= distance_to_polyline(B, line) > half_width + 0.5 * h
+    if len(nodes):
+        keep &= cKDTree(nodes).query(B)[0] > 0.5 * h
+    keep |= grid_boundary
+    B, grid_boundary = B[keep], grid_boundary[keep]
+    ring = np.nonzero(grid_boundary)[0]
+    ring = ring[np.argsort(np.arctan2((B[ring, 1] - centre[1]) / half[1], (B[ring, 0] - centre[0]) / half[0]))]
+    out = triangle.triangulate(dict(vertices=np.vstack([B, nodes]), segments=np.stack([ring, np.roll(ring, -1)], 1)),
+                               f"pq{min_angle:g}Q")
+    V2 = out["vertices"]
+    V = np.stack([V2[:, 0], np.zeros(len(V2)), V2[:, 1]], axis=1)
+    return Mesh.from_arrays(V, out["triangles"][:, [0, 2, 1]])  # counter-clockwise in (x, z) is -y: flip
+
+
+def distance_to_polyline(P, line) -> np.ndarray:
+    """(N,) distance of points P (N, 2) to the polyline ``line`` (k, 2), in their units."""
+    P, line = np.asarray(P, float), np.asarray(line, float)
+    a, d = line[:-1], np.diff(line, axis=0)
+    t = np.clip(((P[:, None] - a) * d).sum(2) / np.maximum((d * d).sum(1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(P[:, None] - (a + t[..., None] * d), axis=2).min(axis=1)
+
+
+def _extended(line, reach: float) -> np.ndarray:
+    """The polyline with a straight piece of length ``reach`` added at each end, along its end tangents."""
+    if line.ndim != 2 or line.shape[1] != 2 or line.shape[0] < 2 or not np.all(np.isfinite(line)):
+        raise MeshError(f"a strip line must be a finite (k >= 2, 2) polyline, found shape {line.shape}")
+    t0, t1 = line[1] - line[0], line[-1] - line[-2]
+    if min(np.linalg.norm(t0), np.linalg.norm(t1)) == 0:
+        raise MeshError("a strip line repeats its end points")
+    return np.vstack([line[0] - reach * t0 / np.linalg.norm(t0), line, line[-1] + reach * t1 / np.linalg.norm(t1)])
+
+
+def _strip_nodes(line, others, across, along, half_width, growth) -> np.ndarray:
+    """(N, 2) structured nodes of one strip around the (extended) polyline ``line``."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    tangent = np.gradient(line, s, axis=0)
+
+    def frame(t):
+        c = np.stack([np.interp(t, s, line[:, k]) for k in (0, 1)], axis=-1)
+        u = np.stack([np.interp(t, s, tangent[:, k]) for k in (0, 1)], axis=-1)
+        u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+        return c, np.stack([-u[..., 1], u[..., 0]], axis=-1)
+
+    def spacing(t):
+        gap = min((distance_to_polyline(frame(np.array([t]))[0], o)[0] for o in others), default=np.inf)
+        return min(along, across + (growth - 1) * max(0.0, gap - half_width))
+
+    stations = [0.0]
+    while stations[-1] < s[-1]:
+        stations.append(stations[-1] + spacing(stations[-1]))
+    stations = np.array(stations)
+    if len(stations) > 2 and s[-1] - stations[-2] < 0.5 * (stations[-1] - stations[-2]):
+        stations = stations[:-1]
+    stations *= s[-1] / stations[-1]
+    offsets = np.linspace(-half_width, half_width, int(round(2 * half_width / across)) + 1)
+    c, n = frame(stations)
+    return (c[:, None] + offsets[None, :, None] * n[:, None]).reshape(-1, 2)

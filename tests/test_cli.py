@@ -132,7 +132,8 @@ def test_shipped_config_parses(path):
     if path.stem.startswith("tp"):
         assert cfg.panel.name == path.stem.upper()
     if path.stem == "default":
-        assert m.edge >= 0.02 and m.coarse_edge >= 0.04 and m.band_edge is None and cfg.design.max_steps <= 8
+        assert m.edge >= 0.02 and m.coarse_edge >= 0.04 and m.band_edge >= 2 * MembraneConfig().band_edge \
+                and cfg.design.max_steps <= 8  # the quick demo: coarser than the default everywhere
     if path.stem == "ablation_no_smoothing":
         assert cfg.design.smoothing == 0
     if path.stem == "ablation_no_icp":

@@ -79,16 +79,26 @@ def test_banded_coordinates_resolve_the_bands_and_end_at_the_clamp():
         banded_coordinates(0.66, 0.02, 0.17, 0.03, [(0.15, 0.11)], 0.002)
 
 
-def test_scene_bands_follow_the_supports_and_survive_support_moves():
-    sc = default_scene(membrane=MembraneConfig(edge=0.02, coarse_edge=0.03, band_edge=0.002, band_half_width=0.02))
-    for bands in (sc.membrane.band_x, sc.membrane.band_z):
-        assert np.allclose(sorted(bands), [(-0.15, -0.11), (0.11, 0.15)])
-    xs = np.unique(np.round(sc.mesh.V_rest[:, 0], 12))
+def test_scene_refinement_follows_the_supports_and_survives_support_moves():
+    membrane = MembraneConfig(edge=0.02, coarse_edge=0.03, band_edge=0.002, band_half_width=0.02)
+    sc = default_scene(membrane=membrane)
+    assert all(np.array_equal(line, s.array[:, [0, 2]]) for line, s in zip(sc.membrane.band_lines, sc.supports))
+    # strips: along the board at x = 0.13 (away from the corners) every triangle is at most 2 mm wide across it
+    P = sc.mesh.V_rest[sc.mesh.F]
+    c = P.mean(1)
+    inside = (np.abs(c[:, 0] - 0.13) < 0.018) & (np.abs(c[:, 2]) < 0.09)
+    assert inside.sum() > 100 and np.ptp(P[inside][:, :, 0], axis=1).max() <= 0.002 + 1e-9
+    # the grid layout: x-lines every 2 mm across the same board, over the whole membrane
+    grid = default_scene(membrane=dataclasses.replace(membrane, layout="grid"))
+    for axis in (0, 2):
+        assert np.allclose(sorted(grid.membrane.bands(axis)), [(-0.15, -0.11), (0.11, 0.15)])
+    xs = np.unique(np.round(grid.mesh.V_rest[:, 0], 12))
     near = xs[np.abs(xs - 0.13) < 0.02]
     assert np.diff(near).max() <= 0.002 + 1e-12
     moved = tuple(dataclasses.replace(s, points=tuple(map(tuple, s.array + [0.002, 0.0, 0.0]))) for s in sc.supports)
-    sc2 = dataclasses.replace(sc, supports=moved)
-    assert np.array_equal(sc2.mesh.V_rest, sc.mesh.V_rest)  # a design's boards move, its mesh stays
+    for scene in (sc, grid):
+        # a design's boards move, its mesh stays
+        assert dataclasses.replace(scene, supports=moved).mesh is scene.mesh
     with pytest.raises(ValueError, match="band_edge"):
         MembraneConfig(edge=0.01, band_edge=-0.002)
     assert MembraneConfig(edge=0.01, band_edge=0).band_edge is None  # TOML's way to switch bands off

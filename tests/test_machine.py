@@ -126,15 +126,17 @@ def test_without_the_path_test_the_load_steps_carry_the_membrane_through_flat_bo
 
 
 def test_outside_bands_names_the_boards_that_left_their_bands():
-    """Bands reach 15 mm either side of the boards they were placed around: a board moved 10 mm
-    across, plus a 6.5 mm contact reach, leaves its band; one moved 5 mm stays inside."""
+    """Strips (and the grid layout's bands) reach 15 mm either side of the boards they were placed
+    around: a board moved 10 mm across, plus a 6.5 mm contact reach, leaves its strip; one moved
+    5 mm stays inside."""
     ring = square_supports()
-    m = MembraneConfig().with_bands(ring)
     shifts = ([-0.01, 0, 0], [0, 0, -0.005], [0.01, 0, 0], [0, 0, 0])
     moved = tuple(Support(tuple(map(tuple, (s.array + d).tolist())), s.radius) for s, d in zip(ring, shifts))
-    assert m.outside_bands(ring, 0.0065) == ()
-    assert m.outside_bands(moved, 0.0065) == (0, 2)
-    assert m.outside_bands(moved, 0.0) == ()
+    for layout in ("strips", "grid"):
+        m = MembraneConfig(layout=layout).with_bands(ring)
+        assert m.outside_bands(ring, 0.0065) == ()
+        assert m.outside_bands(moved, 0.0065) == (0, 2)
+        assert m.outside_bands(moved, 0.0) == ()
     assert MembraneConfig(band_edge=None).outside_bands(moved, 0.0065) == ()
 
 

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from flexmold_jax import Mesh, MeshError, rectangle, rectangle_by_edge
+from flexmold_jax import mesh as fmesh
 
 
 def test_rectangle_topology_counts_and_orientation():
@@ -76,3 +77,55 @@ def test_mesh_cache_computes_once_and_forgets_a_collected_mesh():
     assert len(cache) == 1
     cache.clear()
     assert len(cache) == 0
+
+
+def _strip_faces(mesh, line, reach, others):
+    """Corners (k, 3, 2) in plan of the faces whose centroid lies within ``reach`` of ``line``, more
+    than 30 mm from the ``others`` (where strips cross, the earlier one's nodes take over) and more
+    than 15 mm from the line's ends (where the strip continues beyond them)."""
+    P = mesh.V_rest[mesh.F][:, :, [0, 2]]
+    c = P.mean(1)
+    away = np.all([fmesh.distance_to_polyline(c, o) > 0.03 for o in others], axis=0)
+    away &= np.linalg.norm(c[:, None] - line[[0, -1]], axis=2).min(1) > 0.015
+    return P[(fmesh.distance_to_polyline(c, line) < reach) & away]
+
+
+def test_strip_mesh_fills_the_rectangle_and_resolves_each_strip():
+    xs, zs = fmesh.graded_coordinates(0.4, 0.02, 0.1, 0.04), fmesh.graded_coordinates(0.5, 0.02, 0.1, 0.04)
+    lines = [np.array([[0.08, -0.1], [0.1, 0.0], [0.07, 0.1]]), np.array([[-0.1, 0.09], [0.1, 0.06]])]
+    m = fmesh.strip_mesh(xs, zs, lines, across=0.002, along=0.008, half_width=0.01)
+    V = m.V_rest
+    normals = np.cross(V[m.F[:, 1]] - V[m.F[:, 0]], V[m.F[:, 2]] - V[m.F[:, 0]])
+    assert np.all(normals[:, 1] > 0) and np.allclose(normals[:, [0, 2]], 0)
+    assert np.isclose(0.5 * normals[:, 1].sum(), 0.4 * 0.5)  # the triangles tile the rectangle
+    bv = V[m.boundary_vertex]
+    on_edge = np.isclose(np.abs(bv[:, 0]), 0.2) | np.isclose(np.abs(bv[:, 2]), 0.25)
+    assert on_edge.all() and np.isclose(np.abs(V[:, 0]).max(), 0.2)
+    for i, line in enumerate(lines):
+        tri = _strip_faces(m, line, 0.008, lines[:i] + lines[i + 1:])
+        assert len(tri) > 100
+        # within a strip, every triangle fits between two neighbouring offset lines and two stations
+        # (offsets follow the interpolated normals, so at a kink they are 1 % off the distance)
+        d = np.stack([fmesh.distance_to_polyline(tri[:, k], line) for k in range(3)], 1)
+        assert np.ptp(d, axis=1).max() <= 0.002 * 1.01
+        assert np.linalg.norm(tri - tri.mean(1, keepdims=True), axis=2).max() <= np.hypot(0.002, 0.008) * 1.01
+
+
+def test_strip_mesh_cost_does_not_depend_on_the_boards_direction():
+    """A frame of boards turned by 30 degrees costs the same nodes as one aligned with x and z
+    (tensor-grid bands would widen to cover each turned board)."""
+    xs = zs = fmesh.graded_coordinates(0.6, 0.02, 0.15, 0.04)
+    s = np.linspace(-0.1, 0.1, 11)
+    frame = [np.stack([np.full_like(s, c), s], 1)[:, order] for c in (-0.1, 0.1) for order in ([0, 1], [1, 0])]
+    turn = np.array([[np.cos(0.5236), -np.sin(0.5236)], [np.sin(0.5236), np.cos(0.5236)]])
+    counts = [fmesh.strip_mesh(xs, zs, [P @ R.T for P in frame], across=0.002, along=0.01, half_width=0.01).n_vertices
+              for R in (np.eye(2), turn)]
+    assert abs(counts[1] - counts[0]) < 0.05 * counts[0]
+
+
+def test_strip_mesh_rejects_bad_strips():
+    xs = zs = np.linspace(-0.1, 0.1, 11)
+    with pytest.raises(fmesh.MeshError, match="across <= along"):
+        fmesh.strip_mesh(xs, zs, [np.array([[0.0, -0.05], [0.0, 0.05]])], across=0.01, along=0.005, half_width=0.01)
+    with pytest.raises(fmesh.MeshError, match="polyline"):
+        fmesh.strip_mesh(xs, zs, [np.array([[0.0, 0.05]])], across=0.002, along=0.005, half_width=0.01)

@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 
 from ..material import Material
-from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid
+from ..mesh import Mesh, banded_coordinates, distance_to_polyline, graded_coordinates, grid, strip_mesh
 
 __all__ = ["membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
            "MachineScene", "default_scene", "square_supports"]
@@ -49,10 +49,10 @@ def _require(ok: bool, message: str):
 class MembraneConfig:
     """Membrane size and mesh.
 
-    The defaults (10 mm in the centre, 30 mm toward the clamp, 2 mm across the
-    boards: 8265 vertices on the default scene) come from the resolution study
-    (``docs/machine.md``): the cheapest run within 0.05 mm (mean; 0.030 mm) of
-    the finest (1.5 mm across the boards).
+    The defaults (10 mm in the centre, 30 mm toward the clamp, strips of 2 x 10 mm cells along
+    each board: 5,198 vertices on the default scene) come from the resolution study
+    (``docs/machine.md``): the cheapest mesh at 2 mm across the boards, 0.089 mm (mean) from a
+    1 x 5 mm reference; the error falls about as the square of ``band_edge``.
 
     Attributes:
         width, depth: clamp frame inner size along x and z, m (paper: 0.66 x 0.88).
@@ -60,21 +60,27 @@ class MembraneConfig:
         coarse_edge: edge length toward the clamp, m (raised to ``edge`` when smaller);
             None for a uniform mesh.
         fine_half_size: half-size of the square fine region around the centre, m.
-        pattern: triangulation pattern, "alternating" (symmetric) or "regular".
-        band_edge: grid spacing across the support boards, m (None or 0: no bands;
-            a value not below ``edge`` means no bands either).
+        pattern: triangulation pattern of the tensor grid, "alternating" (symmetric) or "regular".
+        band_edge: node spacing across the support boards, m (None or 0: no refinement;
+            a value not below ``edge`` means none either).
             The membrane wraps the 6.5 mm bullnose over a few millimetres, and
             under no-slip contact *where* material sticks sets the pre-stretch of
             the whole panel region: a mesh that is coarse across the boards moves
             the panel by millimetres (``docs/machine.md``, resolution study).
-            Bands refine the tensor grid only across each board (x-lines for a
-            board running along z, and vice versa).
-        band_half_width: how far each band reaches beyond its board's centerline, m
+        band_half_width: how far the refinement reaches either side of a board's centerline, m
             (covers the contact arc, about 2R, plus what a design moves the board).
-        band_x, band_z: the bands as (lo, hi) intervals of x, resp. z, m. Left
-            empty, a scene fills them in from its supports when it is created
-            (and keeps them when only the supports are replaced, so a design's
-            mesh stays fixed while its boards move).
+        layout: how the boards are refined. "strips" (default): a structured strip along each
+            board, ``band_edge`` across by ``band_along`` along, in a constrained Delaunay mesh
+            (:func:`~flexmold_jax.mesh.strip_mesh`); it follows a board in any direction and
+            costs nodes only along it. "grid": the tensor grid with bands of x-lines across boards
+            that run along z and vice versa, over the membrane's whole length (the older layout;
+            a skewed board widens its band).
+        band_along: node spacing along a board inside its strip, m ("strips"; refined to
+            ``band_edge`` where two strips cross).
+        band_lines: the boards' centerlines in plan, ((x, z), ...) per board, m, that the
+            refinement follows. Left empty, a scene fills them in from its supports when it is
+            created (and keeps them when only the supports are replaced, so a design's mesh
+            stays fixed while its boards move).
     """
 
     width: float = 0.66
@@ -85,8 +91,9 @@ class MembraneConfig:
     pattern: Literal["regular", "alternating"] = "alternating"
     band_edge: float | None = 0.002
     band_half_width: float = 0.015
-    band_x: tuple[tuple[float, float], ...] = ()
-    band_z: tuple[tuple[float, float], ...] = ()
+    layout: Literal["strips", "grid"] = "strips"
+    band_along: float = 0.01
+    band_lines: tuple[tuple[tuple[float, float], ...], ...] = ()
 
     def __post_init__(self):
         if self.band_edge == 0:  # TOML has no null: band_edge = 0 switches the bands off
@@ -101,61 +108,71 @@ class MembraneConfig:
         if self.band_edge is not None and self.band_edge >= self.edge:
             object.__setattr__(self, "band_edge", None)
         _require(self.band_half_width > 0, f"membrane.band_half_width must be positive, found {self.band_half_width}")
-        for name in ("band_x", "band_z"):
-            _require(all(len(b) == 2 and b[0] <= b[1] for b in getattr(self, name)),
-                     f"membrane.{name} must hold (lo, hi) intervals, found {getattr(self, name)}")
+        _require(self.layout in ("strips", "grid"), f"membrane.layout must be 'strips' or 'grid', found {self.layout!r}")
+        _require(self.band_along > 0, f"membrane.band_along must be positive, found {self.band_along}")
+        if self.band_edge is not None and self.band_along < self.band_edge:
+            object.__setattr__(self, "band_along", self.band_edge)
+        _require(all(len(line) >= 2 and all(len(p) == 2 for p in line) for line in self.band_lines),
+                 f"membrane.band_lines must hold polylines of (x, z) points, found {self.band_lines}")
         _require(self.width > 0 and self.depth > 0, f"membrane size must be positive, found {self.width} x {self.depth}")
         _require(0 < self.edge <= min(self.width, self.depth) / 4, f"membrane.edge must be in (0, size/4], found {self.edge}")
         _require(0 < self.fine_half_size < min(self.width, self.depth) / 2,
                  f"membrane.fine_half_size must be in (0, size/2), found {self.fine_half_size}")
 
     def with_bands(self, supports) -> "MembraneConfig":
-        """This config with ``band_x`` / ``band_z`` placed around ``supports`` (no-op without ``band_edge``).
-
-        A board whose centerline spans less in x than in z runs along z and gets
-        an x-band ``[min x - w, max x + w]``, and vice versa (w = band_half_width).
-        """
+        """This config with ``band_lines`` placed on ``supports`` (no-op without ``band_edge``)."""
         if self.band_edge is None:
             return self
-        bands = {0: [], 2: []}
-        for sup in supports:
-            a, w = _across(sup.array), self.band_half_width
-            bands[a].append((float(sup.array[:, a].min() - w), float(sup.array[:, a].max() + w)))
-        return replace(self, band_x=tuple(bands[0]), band_z=tuple(bands[2]))
+        return replace(self, band_lines=tuple(tuple(map(tuple, s.array[:, [0, 2]].tolist())) for s in supports))
+
+    def bands(self, axis: int) -> tuple[tuple[float, float], ...]:
+        """The "grid" layout's bands as (lo, hi) intervals of x (``axis`` 0) or z (2), m: a board that
+        runs along z (spans less in x than in z) gets the x-band ``[min x - w, max x + w]`` and vice
+        versa (w = band_half_width)."""
+        w = self.band_half_width
+        return tuple((float(P[:, axis // 2].min() - w), float(P[:, axis // 2].max() + w))
+                     for P in map(np.asarray, self.band_lines) if _across(P) == axis)
 
     def outside_bands(self, supports, reach: float) -> tuple[int, ...]:
         """Indices of the ``supports`` whose centerline, widened by ``reach`` (m) across the board, does
-        not lie inside one of this mesh's bands (boards classified as in :meth:`with_bands`). There the
-        membrane meets the board on the coarser grid. Empty without bands."""
+        not lie inside the mesh's refinement (a strip, or a band of the "grid" layout). There the
+        membrane meets the board on the coarser mesh. Empty without refinement."""
         if self.band_edge is None:
             return ()
         out = []
         for i, sup in enumerate(supports):
-            a = _across(sup.array)
-            lo, hi = sup.array[:, a].min() - reach, sup.array[:, a].max() + reach
-            if not any(b0 <= lo and hi <= b1 for b0, b1 in (self.band_x if a == 0 else self.band_z)):
+            P = sup.array[:, [0, 2]]
+            if self.layout == "strips":
+                gap = np.min([distance_to_polyline(P, np.asarray(line)) for line in self.band_lines], axis=0)
+                inside = bool(np.all(gap <= self.band_half_width - reach))
+            else:
+                a = _across(P)
+                lo, hi = P[:, a // 2].min() - reach, P[:, a // 2].max() + reach
+                inside = any(b0 <= lo and hi <= b1 for b0, b1 in self.bands(a))
+            if not inside:
                 out.append(i)
         return tuple(out)
 
 
 def _across(P) -> int:
-    """The axis (0: x, 2: z) across a board with centerline points P (m, 3): x for a board that
-    runs along z (spans less in x than in z), z otherwise."""
-    return 0 if np.ptp(P[:, 0]) <= np.ptp(P[:, 2]) else 2
+    """The axis (0: x, 2: z) across a board with centerline points P (m, 2) in plan, (x, z): x for a
+    board that runs along z (spans less in x than in z), z otherwise."""
+    return 0 if np.ptp(P[:, 0]) <= np.ptp(P[:, 1]) else 2
 
 
 @lru_cache(maxsize=8)
 def membrane_mesh(m: MembraneConfig) -> Mesh:
-    """The mesh of membrane config ``m`` (uniform, graded, or with bands), memoised by value.
+    """The mesh of membrane config ``m`` (uniform, graded, with strips or bands), memoised by value.
 
     A documented cache: the meshes of the 8 most recent configs are kept, so every scene of a
     design (the start, each height, each verification) gets the same :class:`Mesh` object, and
     the per-mesh caches behind it (topology, Hessian pattern, Newton systems: ``MeshCache``)
     are built once. ``membrane_mesh.cache_clear()`` drops them.
     """
-    if m.band_edge is not None:
-        xs = banded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge, m.band_x, m.band_edge)
-        zs = banded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge, m.band_z, m.band_edge)
+    refined = m.band_edge is not None and bool(m.band_lines)
+    if refined and m.layout == "grid":
+        xs = banded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge, m.bands(0), m.band_edge)
+        zs = banded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge, m.bands(2), m.band_edge)
     elif m.coarse_edge is None or m.coarse_edge == m.edge:
         nx = max(2, int(round(m.width / m.edge)) + 1)
         nz = max(2, int(round(m.depth / m.edge)) + 1)
@@ -163,6 +180,9 @@ def membrane_mesh(m: MembraneConfig) -> Mesh:
     else:
         xs = graded_coordinates(m.width, m.edge, m.fine_half_size, m.coarse_edge)
         zs = graded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge)
+    if refined and m.layout == "strips":
+        return strip_mesh(xs, zs, [np.asarray(line) for line in m.band_lines], across=m.band_edge,
+                          along=m.band_along, half_width=m.band_half_width)
     return grid(xs, zs, pattern=m.pattern)
 
 
@@ -332,7 +352,7 @@ class MachineScene:
     def __post_init__(self):
         _require(len(self.supports) >= 1, "a scene needs at least one support")
         m = self.membrane
-        if m.band_edge is not None and not m.band_x and not m.band_z:
+        if m.band_edge is not None and not m.band_lines:
             object.__setattr__(self, "membrane", m.with_bands(self.supports))
         _require(np.isfinite(self.pressure) and np.isfinite(self.gravity), "pressure and gravity must be finite")
         _require(self.gravity >= 0 and self.panel_weight >= 0 and self.box_depth > 0, "gravity, panel_weight >= 0; box_depth > 0")
