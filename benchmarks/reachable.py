@@ -83,8 +83,8 @@ FAMILY = {
 def make_target(name: str, folder: Path, margin: float):
     """Deflate the family's scene ``name``, crop, move by ``POSE``, write ``folder/<name>.ply``.
 
-    Returns (path, the cropped membrane's vertices (k, 3) in the panel frame and faces, p_true, A, b,
-    the made deflation, its mesh's faces)."""
+    Returns (path, the cropped membrane's vertices (k, 3) in the panel frame, p_true, A, b, the made
+    deflation, its mesh's faces)."""
     supports, p_true = FAMILY[name][0](), FAMILY[name][1]
     scene = default_scene(supports=supports, pressure=p_true)
     res = fm.deflate(scene)
@@ -99,12 +99,12 @@ def make_target(name: str, folder: Path, margin: float):
     P = x[used] @ A.T + b
     path = folder / f"{name}.ply"
     meshio.write(path, meshio.Mesh(P, [("triangle", index[F])]))
-    return path, P, index[F], p_true, A, b, res, scene.mesh.F
+    return path, P, p_true, A, b, res, scene.mesh.F
 
 
 def run_target(name: str, rounds: int, margin: float, keep: Path | None):
     with tempfile.TemporaryDirectory() as tmp:
-        path, P, _, p_true, A, b, made, F_made = make_target(name, Path(tmp), margin)
+        path, P, p_true, A, b, made, F_made = make_target(name, Path(tmp), margin)
         panel = fm.load_panel(path)
     # the fitted surface's samples against the whole made membrane (in the panel frame): where the
     # surface runs past the cropped mesh, it is measured against the membrane's own continuation
