@@ -42,7 +42,7 @@ import flexmold_jax as fm
 from flexmold_jax.design.metrics import distances
 from flexmold_jax.design.pressure import Target
 from flexmold_jax.machine import Support, default_scene, square_supports
-from flexmold_jax.mesh import distance_to_polyline
+from flexmold_jax.geometry.polyline import closest_on_polyline
 from flexmold_jax.output import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,7 +89,7 @@ def make_target(name: str, folder: Path, margin: float):
     scene = default_scene(supports=supports, pressure=p_true)
     res = fm.deflate(scene)
     x = res.x
-    gap = np.min([distance_to_polyline(x[:, [0, 2]], s.array[:, [0, 2]]) for s in supports], axis=0)
+    gap = np.min([closest_on_polyline(s.array[:, [0, 2]], x[:, [0, 2]]).distance for s in supports], axis=0)
     keep = (gap >= margin) & np.all(np.abs(x[:, [0, 2]]) <= 0.1, axis=1)
     F = scene.mesh.F[np.all(keep[scene.mesh.F], axis=1)]
     used = np.unique(F)

@@ -28,8 +28,10 @@ from functools import cached_property
 
 import numpy as np
 
+from .geometry.polyline import closest_on_polyline
+
 __all__ = ["Mesh", "MeshError", "MeshCache", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates",
-           "banded_coordinates", "strip_mesh", "distance_to_polyline"]
+           "banded_coordinates", "strip_mesh"]
 
 
 class MeshError(ValueError):
@@ -413,7 +415,7 @@ def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float,
         P = _strip_nodes(line, [o for j, o in enumerate(ends) if j != i], across, along, half_width, growth)
         P = P[np.all(np.abs(P - centre) < half - 0.5 * across, axis=1)]
         for earlier in ends[:i]:
-            P = P[distance_to_polyline(P, earlier) > half_width + 0.5 * across]
+            P = P[closest_on_polyline(earlier, P).distance > half_width + 0.5 * across]
         if len(nodes) and len(P):
             P = P[cKDTree(nodes).query(P)[0] > 0.4 * across]
         nodes = np.vstack([nodes, P])
@@ -426,7 +428,7 @@ def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float,
     grid_boundary = grid_boundary.ravel()
     keep = np.ones(len(B), bool)
     for line in ends:
-        keep &= distance_to_polyline(B, line) > half_width + 0.5 * h
+        keep &= closest_on_polyline(line, B).distance > half_width + 0.5 * h
     if len(nodes):
         keep &= cKDTree(nodes).query(B)[0] > 0.5 * h
     keep |= grid_boundary
@@ -438,14 +440,6 @@ def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float,
     V2 = out["vertices"]
     V = np.stack([V2[:, 0], np.zeros(len(V2)), V2[:, 1]], axis=1)
     return Mesh.from_arrays(V, out["triangles"][:, [0, 2, 1]])  # counter-clockwise in (x, z) is -y: flip
-
-
-def distance_to_polyline(P, line) -> np.ndarray:
-    """(N,) distance of points P (N, 2) to the polyline ``line`` (k, 2), in their units."""
-    P, line = np.asarray(P, float), np.asarray(line, float)
-    a, d = line[:-1], np.diff(line, axis=0)
-    t = np.clip(((P[:, None] - a) * d).sum(2) / np.maximum((d * d).sum(1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(P[:, None] - (a + t[..., None] * d), axis=2).min(axis=1)
 
 
 def _extended(line, reach: float) -> np.ndarray:
@@ -470,7 +464,7 @@ def _strip_nodes(line, others, across, along, half_width, growth) -> np.ndarray:
         return c, np.stack([-u[..., 1], u[..., 0]], axis=-1)
 
     def spacing(t):
-        gap = min((distance_to_polyline(frame(np.array([t]))[0], o)[0] for o in others), default=np.inf)
+        gap = min((closest_on_polyline(o, frame(np.array([t]))[0]).distance[0] for o in others), default=np.inf)
         return min(along, across + (growth - 1) * max(0.0, gap - half_width))
 
     stations = [0.0]

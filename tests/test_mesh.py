@@ -4,6 +4,7 @@ import pytest
 
 from flexmold_jax import Mesh, MeshError, rectangle, rectangle_by_edge
 from flexmold_jax import mesh as fmesh
+from flexmold_jax.geometry.polyline import closest_on_polyline
 
 
 def test_rectangle_topology_counts_and_orientation():
@@ -85,9 +86,9 @@ def _strip_faces(mesh, line, reach, others):
     than 15 mm from the line's ends (where the strip continues beyond them)."""
     P = mesh.V_rest[mesh.F][:, :, [0, 2]]
     c = P.mean(1)
-    away = np.all([fmesh.distance_to_polyline(c, o) > 0.03 for o in others], axis=0)
+    away = np.all([closest_on_polyline(o, c).distance > 0.03 for o in others], axis=0)
     away &= np.linalg.norm(c[:, None] - line[[0, -1]], axis=2).min(1) > 0.015
-    return P[(fmesh.distance_to_polyline(c, line) < reach) & away]
+    return P[(closest_on_polyline(line, c).distance < reach) & away]
 
 
 def test_strip_mesh_fills_the_rectangle_and_resolves_each_strip():
@@ -106,7 +107,7 @@ def test_strip_mesh_fills_the_rectangle_and_resolves_each_strip():
         assert len(tri) > 100
         # within a strip, every triangle fits between two neighbouring offset lines and two stations
         # (offsets follow the interpolated normals, so at a kink they are 1 % off the distance)
-        d = np.stack([fmesh.distance_to_polyline(tri[:, k], line) for k in range(3)], 1)
+        d = np.stack([closest_on_polyline(line, tri[:, k]).distance for k in range(3)], 1)
         assert np.ptp(d, axis=1).max() <= 0.002 * 1.01
         assert np.linalg.norm(tri - tri.mean(1, keepdims=True), axis=2).max() <= np.hypot(0.002, 0.008) * 1.01
 

@@ -34,7 +34,8 @@ from typing import Literal
 import numpy as np
 
 from ..material import Material
-from ..mesh import Mesh, banded_coordinates, distance_to_polyline, graded_coordinates, grid, strip_mesh
+from ..geometry.polyline import closest_on_polyline
+from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid, strip_mesh
 
 __all__ = ["membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
            "MachineScene", "default_scene", "square_supports"]
@@ -143,7 +144,7 @@ class MembraneConfig:
         for i, sup in enumerate(supports):
             P = sup.array[:, [0, 2]]
             if self.layout == "strips":
-                gap = np.min([distance_to_polyline(P, np.asarray(line)) for line in self.band_lines], axis=0)
+                gap = np.min([closest_on_polyline(line, P).distance for line in self.band_lines], axis=0)
                 inside = bool(np.all(gap <= self.band_half_width - reach))
             else:
                 a = _across(P)
