@@ -6,7 +6,8 @@ as defaults; :class:`Ablations` apart), :mod:`.pressure` (Target, D, p*),
 (what a design moves), :mod:`.step` and :mod:`.optimizers` (one local-global step),
 :mod:`.search` (the start and the height search), :mod:`.rounds` (rounds and
 verification), :mod:`.checkpoint`, :mod:`.pipeline` (:func:`design_mold`), and
-:mod:`.icp`, :mod:`.objective`, :mod:`.smoothing`, :mod:`.curves`, :mod:`.metrics`.
+:mod:`.icp`, :mod:`.objective`, :mod:`.smoothing`, :mod:`.curves`, :mod:`.metrics`;
+:mod:`.reachable` makes targets of the machine's own membranes, the test of a design loop.
 """
 from .curves import arc_parameter, extract_curve
 from .icp import IcpResult, icp_pose
