@@ -3,7 +3,7 @@
     flexmold simulate [CONFIG] [--out DIR] [--edge M] [--pressure PA]
     flexmold design CONFIG [--out DIR] [--resume] [--max-steps N]
     flexmold facade CONFIG [--out DIR] [--scheduler ADDRESS] [--workers N]
-    flexmold panels [--json] [--out DIR]
+    flexmold panels [NAME ...] [--check PANEL_OR_FILE ...] [--json] [--out DIR]
     flexmold bench [--quick] [--out DIR]
 
 ``simulate`` without CONFIG runs the default example: the paper's 660 x 880 mm
@@ -203,6 +203,8 @@ def _panels(args) -> int:
     from .geometry import panels
     from .output import write_json
 
+    if args.check:
+        return _check_panels(args)
     names = args.names or panels.names()
     try:
         from .experiment import check_panel_names
@@ -232,6 +234,41 @@ def _panels(args) -> int:
         (out / "panels.md").write_text(table)
         print(f"wrote {out}/panels.json, panels.md", file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+def _check_panels(args) -> int:
+    """``flexmold panels --check``: the quick report of :func:`flexmold_jax.design.screen.check_panel`."""
+    from .design.screen import check_panel
+    from .experiment import PanelConfig
+    from .geometry import panels
+    from .machine import default_scene
+    from .output import write_json
+
+    loaded = []
+    for item in args.check:
+        try:
+            cfg = PanelConfig(name=item) if item in panels.names() else PanelConfig(file=item)
+            loaded.append(cfg.load())
+        except (ValueError, OSError) as err:
+            raise UsageError(f"--check {item}: {err}") from None
+    scene = default_scene()
+    rows = [check_panel(p, scene).as_dict() for p in loaded]
+    lines = ["| panel | K min / max [1/m^2] | H min / max [1/m] | Weingarten fit rms / max [mm] | h0 (Eq. 7) [mm] | "
+             "supports reach x / z [mm] | fits |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        verdict = "yes" if r["fits"] else "no: " + "; ".join(r["problems"])
+        lines.append(f"| {r['name']} | {r['K_min']:.2f} / {r['K_max']:.2f} | {r['H_min']:.2f} / {r['H_max']:.2f} | "
+                     f"{r['weingarten_rms_mm']:.3f} / {r['weingarten_max_mm']:.3f} | {r['h0_mm']:.0f} "
+                     f"({r['h0_eq7_mm']:.0f}) | {r['supports_extent_mm'][0]:.0f} / {r['supports_extent_mm'][1]:.0f} | "
+                     f"{verdict} |")
+    table = "\n".join(lines) + "\n"
+    print(json.dumps(rows, indent=2) if args.json else table, end="\n" if args.json else "")
+    if args.out:
+        out = Path(args.out)
+        write_json(out / "checks.json", {"panels": rows})
+        (out / "checks.md").write_text(table)
+        print(f"wrote {out}/checks.json, checks.md", file=sys.stderr if args.json else sys.stdout)
+    return 0 if all(r["fits"] for r in rows) else 1
 
 
 BENCH_SCRIPTS = ("forward", "gradient", "weingarten", "resolution", "element_hessian")
@@ -360,10 +397,16 @@ def build_parser() -> argparse.ArgumentParser:
     fac.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     fac.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    pan = _sub(sub, "panels", "list the library panels with their curvature (K min/max, int abs(K) dA)",
-               "examples:\n  flexmold panels\n  flexmold panels --json\n  flexmold panels TP1 P8 --out out/panels",
+    pan = _sub(sub, "panels", "list the library panels with their curvature (K min/max, int abs(K) dA), or check "
+               "whether the machine can make a panel",
+               "examples:\n  flexmold panels\n  flexmold panels --json\n  flexmold panels TP1 P8 --out out/panels\n"
+               "  flexmold panels --check P1 P2 my_panel.ply --out out/checks\n\n"
+               "--check reports, before any simulation, the panel's curvature, how well a Weingarten surface fits it\n"
+               "(the design's start can be no closer) and whether the initial supports fit the default machine;\n"
+               "exit code 1 when one does not.",
                _panels)
     pan.add_argument("names", nargs="*", metavar="NAME", help="panels to list (default: all)")
+    pan.add_argument("--check", nargs="+", metavar="PANEL_OR_FILE", help="library panels or panel files to check")
     pan.add_argument("--json", action="store_true", help="print JSON instead of a table")
     pan.add_argument("--out", help="also write panels.json and panels.md into this folder")
 

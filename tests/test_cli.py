@@ -459,3 +459,23 @@ def test_design_overrides_parse_keys_and_toml_values():
     for bad in ("trust_radiu=1", "rounds"):
         with pytest.raises(ValueError, match="KEY=VALUE"):
             experiment.design_overrides([bad], d)
+
+
+def test_panels_check_reports_library_panels_and_files(capsys, tmp_path):
+    mesh = tmp_path / "bowl.ply"
+    u = np.linspace(-0.1, 0.1, 15)
+    X, Z = np.meshgrid(u, u, indexing="ij")
+    P = np.stack([X.ravel(), 2.0 * (X.ravel() ** 2 + Z.ravel() ** 2), Z.ravel()], 1)  # a paraboloid, K > 0
+    tri = [[i * 15 + j, i * 15 + j + 1, (i + 1) * 15 + j] for i in range(14) for j in range(14)]
+    meshio.write(mesh, meshio.Mesh(P, [("triangle", np.array(tri, dtype=np.int32))]))
+    code, out, _ = run_cli(capsys, "panels", "--check", "P5", mesh, "--json", "--out", tmp_path / "checks")
+    assert code == 0
+    rows = {r["name"]: r for r in json.loads(out)}
+    assert set(rows) == {"P5", "bowl"} and all(r["fits"] for r in rows.values())
+    assert rows["bowl"]["K_min"] > 0 and not rows["bowl"]["mixed_sign"]
+    assert "| bowl |" in (tmp_path / "checks" / "checks.md").read_text()
+
+
+def test_panels_check_missing_file(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "panels", "--check", tmp_path / "nowhere.ply")
+    assert_user_error(code, err, "nowhere.ply")

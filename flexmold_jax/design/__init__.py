@@ -8,6 +8,7 @@ as defaults; :class:`Ablations` apart), :mod:`.pressure` (Target, D, p*),
 verification), :mod:`.checkpoint`, :mod:`.pipeline` (:func:`design_mold`), and
 :mod:`.icp`, :mod:`.objective`, :mod:`.smoothing`, :mod:`.curves`, :mod:`.metrics`;
 :mod:`.reachable` makes targets of the machine's own membranes, the test of a design loop.
+:mod:`.screen` checks a panel before a design (:func:`check_panel`).
 """
 from .curves import arc_parameter, extract_curve
 from .icp import IcpResult, icp_pose
@@ -19,6 +20,7 @@ from .pipeline import design_mold, initial_design
 from .pressure import PressureResult, Target, objective_at, optimal_pressure
 from .result import DesignResult, RoundOutcome
 from .rounds import optimize_supports
+from .screen import PanelCheck, check_panel
 from .smoothing import ring_laplacian, smoothing_operator
 from .supports import InitialSupports, initial_height, initial_supports
 from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
@@ -27,6 +29,6 @@ from .weingarten_relation import k_abs_k, relation_residual
 __all__ = ["arc_parameter", "extract_curve", "IcpResult", "icp_pose", "distances", "error_vectors", "table1_metrics",
            "Correspondence", "closest_points", "point_to_plane", "point_to_point", "Ablations", "DesignOptions",
            "contact_follow", "design_mold", "initial_design", "PressureResult", "Target", "objective_at",
-           "optimal_pressure", "DesignResult", "RoundOutcome", "optimize_supports", "ring_laplacian",
+           "optimal_pressure", "PanelCheck", "check_panel", "DesignResult", "RoundOutcome", "optimize_supports", "ring_laplacian",
            "smoothing_operator", "InitialSupports", "initial_height", "initial_supports", "WeingartenFit",
            "WeingartenOptions", "k_abs_k", "relation_residual", "weingarten_fit"]
