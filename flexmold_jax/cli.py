@@ -2,7 +2,7 @@
 
     flexmold simulate [CONFIG] [--out DIR] [--edge M] [--pressure PA]
     flexmold design CONFIG [--out DIR] [--resume] [--max-steps N]
-    flexmold facade CONFIG [--out DIR] [--scheduler ADDRESS] [--workers N]
+    flexmold facade CONFIG [--out DIR] [--scheduler ADDRESS] [--workers N] [--resume]
     flexmold panels [NAME ...] [--check PANEL_OR_FILE ...] [--json] [--out DIR]
     flexmold bench [--quick] [--out DIR]
 
@@ -393,7 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
     fac.add_argument("--threads", action="store_true", help="LocalCluster workers as threads, not processes")
     fac.add_argument("--panels", nargs="+", metavar="NAME", help="design only these panels")
     fac.add_argument("--max-steps", type=int, help="override design.max_steps")
-    fac.add_argument("--skip-existing", action="store_true", help="reuse OUT/<panel>/run.json of designed panels")
+    fac.add_argument("--resume", "--skip-existing", dest="skip_existing", action="store_true",
+                     help="finish an interrupted run: reuse OUT/<panel>/run.json of the panels designed already")
     fac.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     fac.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -320,7 +320,7 @@ def summarize_design(design, label: str, seconds: float | None = None) -> dict:
     metrics = dict(design.metrics)
     return dict(panel=label, p_star_pa=float(design.p_star), h0_m=float(design.h0), h0_eq7_m=float(design.h0_eq7),
                 h0_search=list(design.h0_search),
-                steps=max(len(design.history) - 1, 0),
+                steps=max(len(design.history) - 1, 0), rounds=len(design.rounds), chosen_round=int(design.chosen_round),
                 final_D=float(design.history[-1]["D"]) if design.history else None,
                 pose=dict(R=np.asarray(design.R).tolist(), t=np.asarray(design.t).tolist()),
                 metrics={k: _short(v) for k, v in metrics.items()},
@@ -485,16 +485,20 @@ def facade_markdown(record: dict) -> str:
              + (f", parallel efficiency {record['parallel_efficiency']:.2f} (sum / (wall x workers); the speed-up is "
                 f"wall(1 worker) / wall(N): experiments/facade_speedup.py)" if record.get("parallel_efficiency") else ""),
              "",
-             "| panel | MAE opt [mm] | MAX opt [mm] | MAE verif [mm] | MAX verif [mm] | p* [Pa] | steps | time [s] |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| panel | MAE start [mm] | MAX start [mm] | MAE opt [mm] | MAX opt [mm] | MAE verif [mm] | MAX verif [mm] "
+             "| p* [Pa] | h0 [mm] | rounds | steps | time [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in record["panels"]:
         if r.get("error"):
-            lines.append(f"| {r['panel']} | failed: {r['error'][:120].replace('|', '/')} | | | | | | "
+            lines.append(f"| {r['panel']} | failed: {r['error'][:120].replace('|', '/')} | | | | | | | | | | "
                          f"{_fmt(r.get('seconds'), '.1f')} |")
             continue
         m = r.get("metrics") or {}
-        o, v = m.get("optimized") or {}, m.get("verification") or {}
-        lines.append(f"| {r['panel']} | {_fmt(o.get('mae_mm'))} | {_fmt(o.get('max_mm'))} | {_fmt(v.get('mae_mm'))} | "
-                     f"{_fmt(v.get('max_mm'))} | {_fmt(r.get('p_star_pa'), '.1f')} | {r.get('steps', '-')} | "
+        i, o, v = m.get("initial") or {}, m.get("optimized") or {}, m.get("verification") or {}
+        h0 = r.get("h0_m")
+        lines.append(f"| {r['panel']} | {_fmt(i.get('mae_mm'))} | {_fmt(i.get('max_mm'))} | {_fmt(o.get('mae_mm'))} | "
+                     f"{_fmt(o.get('max_mm'))} | {_fmt(v.get('mae_mm'))} | {_fmt(v.get('max_mm'))} | "
+                     f"{_fmt(r.get('p_star_pa'), '.1f')} | {_fmt(None if h0 is None else 1e3 * h0, '.1f')} | "
+                     f"{r.get('rounds', '-')} | {r.get('steps', '-')} | "
                      f"{_fmt(r.get('seconds'), '.1f')}{' (reused)' if r.get('reused') else ''} |")
     return "\n".join(lines) + "\n"

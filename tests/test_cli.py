@@ -256,7 +256,8 @@ def _stub_design(panel, calls):
     return types.SimpleNamespace(
         metrics={"initial": _metrics(1.0), "optimized": _metrics(0.4), "verification": _metrics(0.5)},
         p_star=-812.5, h0=0.05, h0_eq7=0.3, h0_search=(), R=np.eye(3), t=np.zeros(3), timings={"total": 0.01},
-        history=({"D": 2.0}, {"D": 1.0}), curves=[np.zeros((3, 3))] * 4, panel=panel)
+        history=({"D": 2.0}, {"D": 1.0}), curves=[np.zeros((3, 3))] * 4, panel=panel, rounds=({}, {}),
+        chosen_round=1)
 
 
 @pytest.fixture
@@ -333,7 +334,7 @@ def test_facade_in_threads(stub_design, tmp_path, capsys):
     assert record["panels"][0]["metrics"]["optimized"]["mae_mm"] == 0.4
     assert (out / "P5" / "metrics.json").is_file() and (out / "P8" / "run.json").is_file()
     md = (out / "facade.md").read_text()
-    assert "| P8 | 0.400 | 1.600 | 0.500 | 2.000 | -812.5 |" in md and "workers: 1" in md
+    assert "| P8 | 1.000 | 4.000 | 0.400 | 1.600 | 0.500 | 2.000 | -812.5 | 50.0 | 2 | 1 |" in md and "workers: 1" in md
 
 
 def test_facade_task_failure_is_reported(tmp_path):
