@@ -15,11 +15,14 @@ from ..machine.deflate import DeflationResult
 from ..machine.scene import MachineScene
 from .files import atomic_path, write_membrane
 
-__all__ = ["principal_membrane_stresses", "write_deflation", "render_deflation"]
+__all__ = ["face_membrane_stresses", "principal_membrane_stresses", "write_deflation", "render_deflation"]
 
 
-def principal_membrane_stresses(mesh, x, material) -> np.ndarray:
-    """(n, 2) principal membrane forces, N/m (largest first), vertex-averaged."""
+def face_membrane_stresses(mesh, x, material, *, cauchy: bool = False) -> np.ndarray:
+    """(m, 2) principal membrane forces per face, N/m (largest first): StVK from the principal Green strains.
+
+    Second Piola-Kirchhoff (per unit rest length), or with ``cauchy`` the true forces per unit
+    deformed length, ``s_i lambda_i / lambda_j`` with the principal stretches lambda = sqrt(1 + 2 e)."""
     Xr, X = mesh.V_rest[mesh.F], np.asarray(x)[mesh.F]
     gram = lambda P: np.einsum("fik,fjk->fij", np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], 1),
                                np.stack([P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]], 1))
@@ -27,13 +30,28 @@ def principal_membrane_stresses(mesh, x, material) -> np.ndarray:
     Eg = 0.5 * np.linalg.solve(abar, a - abar)  # mixed Green strain, eigenvalues = principal strains
     e = np.sort(np.real(np.linalg.eigvals(Eg)), axis=1)[:, ::-1]
     alpha, beta = float(material.lame_alpha), float(material.lame_beta)
-    s = material.h * (alpha * e.sum(1, keepdims=True) + 2 * beta * e)  # (m, 2)
-    area = 0.5 * np.sqrt(np.linalg.det(abar))
+    S = material.h * (alpha * e.sum(1, keepdims=True) + 2 * beta * e)
+    if not cauchy:
+        return S
+    stretch = np.sqrt(1.0 + 2.0 * e)
+    return S * stretch / stretch[:, ::-1]
+
+
+def principal_membrane_stresses(mesh, x, material) -> np.ndarray:
+    """(n, 2) principal membrane forces, N/m (largest first): :func:`face_membrane_stresses`
+    averaged to vertices by rest area."""
+    s = face_membrane_stresses(mesh, x, material)
+    area = _rest_areas(mesh)
     out, w = np.zeros((mesh.n_vertices, 2)), np.zeros(mesh.n_vertices)
     for c in range(3):
         np.add.at(out, mesh.F[:, c], s * area[:, None])
         np.add.at(w, mesh.F[:, c], area)
     return out / w[:, None]
+
+
+def _rest_areas(mesh) -> np.ndarray:
+    Xr = mesh.V_rest[mesh.F]
+    return 0.5 * np.linalg.norm(np.cross(Xr[:, 1] - Xr[:, 0], Xr[:, 2] - Xr[:, 0]), axis=1)
 
 
 def _point_data(scene: MachineScene, result: DeflationResult) -> dict:
