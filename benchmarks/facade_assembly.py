@@ -31,6 +31,7 @@ from flexmold_jax.design import Target, closest_points, icp_pose
 from flexmold_jax.design.metrics import distances
 from flexmold_jax.geometry import panels
 from flexmold_jax.output import write_json
+from flexmold_jax.output.design import target_faces
 
 ROOT = Path(__file__).resolve().parents[1]
 H = panels.HALF_WIDTH
@@ -102,11 +103,7 @@ def cropped(name, x, F):
     g = np.linspace(-H, H, 61)
     X, Z = np.meshgrid(g, g, indexing="ij")
     S = design_surface(panel, X.ravel(), Z.ravel())
-    k = len(g)
-    quads = np.arange(k * k).reshape(k, k)
-    a, b, c, d = quads[:-1, :-1].ravel(), quads[1:, :-1].ravel(), quads[1:, 1:].ravel(), quads[:-1, 1:].ravel()
-    TF = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    return Fc, distances(S, TF, x) * 1e3
+    return Fc, distances(S, target_faces(S), x) * 1e3
 
 
 def picture(membranes, path: Path):
