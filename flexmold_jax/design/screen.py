@@ -9,8 +9,9 @@ Sec. 4.2) and reports, in about a second per panel after compilation:
   closest-point distance of the panel to the fitted surface (rms, max) and the relation's
   residual; this is the start's predicted error, since the deflated membrane can at best be such
   a surface;
-* whether the initial supports fit the machine: inside the clamped membrane with room for the
-  fillet, boards not crossing, h0 inside ``DesignOptions.h0_range`` (and whether Eq. 7 was clipped).
+* whether the initial supports fit the machine: what the initialisation itself rejects (boards
+  whose pipes leave the membrane's footprint, boards crossing), and h0 inside
+  ``DesignOptions.h0_range`` (and whether Eq. 7 was clipped).
 
 Nothing is simulated: a full design still decides. ``flexmold panels --check`` prints it.
 """
@@ -94,10 +95,6 @@ def check_panel(panel, scene: MachineScene, options: DesignOptions | None = None
     if init is not None:
         P = np.concatenate(init.curves)
         extent = tuple(float(v) * 1e3 for v in np.max(np.abs(P[:, [0, 2]]), axis=0))
-        room = np.array([scene.membrane.width, scene.membrane.depth]) / 2 - 2 * scene.contact_radius(0)
-        if np.any(np.max(np.abs(P[:, [0, 2]]), axis=0) > room):
-            problems.append(f"the initial supports reach {extent[0]:.0f} x {extent[1]:.0f} mm from the centre, beyond "
-                            f"the membrane's {room[0] * 1e3:.0f} x {room[1] * 1e3:.0f} mm (less the fillet)")
         lo, hi = opts.h0_range
         if not lo <= h0 <= hi:
             problems.append(f"h0 = {h0 * 1e3:.0f} mm lies outside h0_range ({lo * 1e3:.0f}, {hi * 1e3:.0f}) mm")
