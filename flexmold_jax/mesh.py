@@ -31,7 +31,20 @@ import numpy as np
 from .geometry.polyline import closest_on_polyline
 
 __all__ = ["Mesh", "MeshError", "MeshCache", "rectangle", "rectangle_by_edge", "grid", "graded_coordinates",
-           "banded_coordinates", "strip_mesh"]
+           "banded_coordinates", "strip_mesh", "STRIP_MIN_ANGLE", "max_strip_aspect"]
+
+GOLDEN = (1 + 5 ** 0.5) / 2
+STRIP_MIN_ANGLE = 10.0
+"""Triangle's quality bound in :func:`strip_mesh`, degrees: no triangle gets a smaller angle."""
+
+
+def max_strip_aspect(min_angle: float = STRIP_MIN_ANGLE) -> float:
+    """The longest ``along / across`` a strip cell may have and keep its rows, 1 / tan(min_angle).
+
+    A cell ``across`` x ``along`` splits into two triangles whose smallest angle is
+    atan(across / along). Below ``min_angle`` Triangle inserts nodes inside the strip to lift it,
+    and the strip is no longer rows of nodes parallel to its board: at 10 degrees, above 5.67:1."""
+    return np.inf if min_angle <= 0 else 1.0 / np.tan(np.radians(min_angle))
 
 
 class MeshError(ValueError):
@@ -373,20 +386,25 @@ def banded_coordinates(length: float, fine_edge: float, fine_half: float, coarse
     return np.concatenate([-side(-1.0)[:0:-1], side(1.0)])
 
 
-def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float, growth: float = 1.25,
-               min_angle: float = 10.0) -> Mesh:
+def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float, core: float | None = None,
+               stagger: int | str = 1, growth: float = 1.25, min_angle: float = STRIP_MIN_ANGLE) -> Mesh:
     """A graded grid refined in strips that follow ``lines`` (board-aligned, anisotropic).
 
-    Each line (a board's centerline in plan) gets a structured strip of nodes: offsets
-    ``-half_width .. half_width`` across it at spacing ``across``, stations along it at spacing
-    ``along``, refined to ``across`` where the strip crosses another strip (at the corners of a
-    frame of boards) and growing back at ``growth - 1`` per unit length. The strips reach
+    Each line (a board's centerline in plan) gets a structured strip of nodes: rows at offsets
+    ``-core .. core`` across it at spacing ``across`` (``core`` None: out to ``half_width``), then
+    rows whose spacing grows by ``growth - 1`` per unit length (at most ``along``) out to
+    ``half_width``; stations along it at spacing ``along``, refined where the strip crosses another
+    strip (at the corners of a frame of boards, where the membrane wraps both boards) to the other
+    strip's row spacing at that distance from its line. With ``stagger`` k > 1 the rows of station
+    j are shifted across by ((j mod k) / k - (k - 1) / 2k) x ``across``: along a board the rows then
+    take k positions relative to it, in turn, every k stations. The strips reach
     ``half_width`` beyond each end of their line. An earlier strip takes precedence where two
     overlap. The background is the tensor grid ``xs`` x ``zs`` (its boundary is the clamp),
     thinned where it comes within half its local spacing of a strip. The nodes are joined by
     Triangle's constrained Delaunay triangulation of the rectangle, which adds nodes only where
     a triangle would have an angle below ``min_angle`` (degrees; the strips' own cells, about
-    ``across`` x ``along``, stay). Unlike tensor bands, a strip costs nodes only along its own
+    ``across`` x ``along``, stay as long as ``along / across`` is at most :func:`max_strip_aspect`,
+    which is checked). Unlike tensor bands, a strip costs nodes only along its own
     board, whatever the board's direction.
 
     Args:
@@ -394,8 +412,14 @@ def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float,
         lines: sequence of (k_i, 2) polylines of (x, z) points, m, k_i >= 2.
         across, along: node spacing across and along a strip, m.
         half_width: how far a strip reaches either side of (and beyond the ends of) its line, m.
-        growth: spacing growth along a strip away from a crossing (per cell, as in the grids).
-        min_angle: Triangle's quality bound, degrees (<= 20 keeps the strips' cells).
+        core: how far the rows at spacing ``across`` reach either side of a line, m (None: all of
+            ``half_width``).
+        stagger: how many positions across the rows take in turn along a strip (1: rows parallel
+            to the line); "golden": station j's rows shifted by (frac(j phi) - 1/2) x ``across``,
+            phi the golden ratio, so that no two stations of a strip share a position.
+        growth: spacing growth of the rows beyond ``core`` and of the stations away from a
+            crossing (per cell, as in the grids).
+        min_angle: Triangle's quality bound, degrees (at most 20).
 
     Returns:
         A validated :class:`Mesh` with faces +y; boundary = the rectangle.
@@ -404,15 +428,22 @@ def strip_mesh(xs, zs, lines, *, across: float, along: float, half_width: float,
     from scipy.spatial import cKDTree
 
     xs, zs = np.asarray(xs, float), np.asarray(zs, float)
-    if not (0 < across <= along and half_width > 0 and growth >= 1 and 0 <= min_angle <= 20):
-        raise MeshError(f"need 0 < across <= along, half_width > 0, growth >= 1, 0 <= min_angle <= 20; found "
-                        f"{across}, {along}, {half_width}, {growth}, {min_angle}")
+    core = half_width if core is None else core
+    if not (0 < across <= along and 0 < core <= half_width and growth >= 1 and 0 <= min_angle <= 20
+            and (stagger == "golden" or (isinstance(stagger, int) and stagger >= 1))):
+        raise MeshError(f"need 0 < across <= along, 0 < core <= half_width, growth >= 1, 0 <= min_angle <= 20, "
+                        f"stagger >= 1 or 'golden'; found {across}, {along}, {core}, {half_width}, {growth}, {min_angle}, {stagger}")
+    if along > max_strip_aspect(min_angle) * across * (1 + 1e-9):
+        raise MeshError(f"strip cells {across * 1e3:g} x {along * 1e3:g} mm are longer than {max_strip_aspect(min_angle):.2f}:1: "
+                        f"Triangle would split them with extra nodes to keep its {min_angle:g} degree angle bound, "
+                        "and the strips would lose their rows")
     ends = [_extended(np.asarray(l, float), half_width) for l in lines]
     half = np.array([xs[-1] - xs[0], zs[-1] - zs[0]]) / 2
     centre = np.array([xs[-1] + xs[0], zs[-1] + zs[0]]) / 2
     nodes = np.zeros((0, 2))
     for i, line in enumerate(ends):
-        P = _strip_nodes(line, [o for j, o in enumerate(ends) if j != i], across, along, half_width, growth)
+        P = _strip_nodes(line, [o for j, o in enumerate(ends) if j != i], across, along, half_width, core, growth,
+                         stagger)
         P = P[np.all(np.abs(P - centre) < half - 0.5 * across, axis=1)]
         for earlier in ends[:i]:
             P = P[closest_on_polyline(earlier, P).distance > half_width + 0.5 * across]
@@ -452,7 +483,29 @@ def _extended(line, reach: float) -> np.ndarray:
     return np.vstack([line[0] - reach * t0 / np.linalg.norm(t0), line, line[-1] + reach * t1 / np.linalg.norm(t1)])
 
 
-def _strip_nodes(line, others, across, along, half_width, growth) -> np.ndarray:
+def _graded_spacing(distance, across, along, start, growth):
+    """A strip's node spacing ``distance`` m from a line: ``across`` out to ``start``, then growing by
+    ``growth - 1`` per unit length, at most ``along`` (its rows beyond the core; its stations near
+    another strip's line)."""
+    return min(along, across + (growth - 1) * max(0.0, abs(distance) - start))
+
+
+def _row_offsets(across, along, half_width, core, growth) -> np.ndarray:
+    """The rows' offsets from the line, m: ``-core .. core`` at about ``across``, graded beyond, ending
+    at ``+-half_width`` (the graded rows stretched to meet it, never squeezed)."""
+    inner = np.linspace(-core, core, int(round(2 * core / across)) + 1)
+    outer = [core]
+    while outer[-1] < half_width:
+        outer.append(outer[-1] + _graded_spacing(outer[-1], across, along, core, growth))
+    outer = np.array(outer)
+    if len(outer) > 2:  # stretch (never squeeze: no row closer than across, so no cell longer than planned)
+        outer = outer[:-1]
+    if len(outer) > 1:
+        outer = core + (outer - core) * (half_width - core) / (outer[-1] - core)
+    return np.concatenate([-outer[:0:-1], inner, outer[1:]])
+
+
+def _strip_nodes(line, others, across, along, half_width, core, growth, stagger: int | str = 1) -> np.ndarray:
     """(N, 2) structured nodes of one strip around the (extended) polyline ``line``."""
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
     tangent = np.gradient(line, s, axis=0)
@@ -465,7 +518,7 @@ def _strip_nodes(line, others, across, along, half_width, growth) -> np.ndarray:
 
     def spacing(t):
         gap = min((closest_on_polyline(o, frame(np.array([t]))[0]).distance[0] for o in others), default=np.inf)
-        return min(along, across + (growth - 1) * max(0.0, gap - half_width))
+        return _graded_spacing(gap, across, along, core, growth)
 
     stations = [0.0]
     while stations[-1] < s[-1]:
@@ -474,6 +527,12 @@ def _strip_nodes(line, others, across, along, half_width, growth) -> np.ndarray:
     if len(stations) > 2 and s[-1] - stations[-2] < 0.5 * (stations[-1] - stations[-2]):
         stations = stations[:-1]
     stations *= s[-1] / stations[-1]
-    offsets = np.linspace(-half_width, half_width, int(round(2 * half_width / across)) + 1)
+    offsets = _row_offsets(across, along, half_width, core, growth)
+    # station j's rows shifted across by a share of the spacing: ``stagger`` values in turn, or never the same
+    j = np.arange(len(stations))
+    if stagger == "golden":
+        shift = across * ((j * GOLDEN) % 1.0 - 0.5)
+    else:
+        shift = across * ((j % stagger) / stagger - (stagger - 1) / (2 * stagger))
     c, n = frame(stations)
-    return (c[:, None] + offsets[None, :, None] * n[:, None]).reshape(-1, 2)
+    return (c[:, None] + (offsets[None, :] + shift[:, None])[..., None] * n[:, None]).reshape(-1, 2)

@@ -126,9 +126,9 @@ def test_shipped_config_parses(path):
     assert isinstance(cfg.machine.scene(), MachineScene)
     m = cfg.machine.membrane
     if path.stem in ("tp1", "tp2", "tp3", "tp4", "facade") or path.stem.startswith("ablation"):
-        d = MembraneConfig()  # the shipped configs run at the default resolution
-        assert (m.edge, m.coarse_edge, m.fine_half_size, m.band_edge) == (d.edge, d.coarse_edge, d.fine_half_size,
-                                                                          d.band_edge)
+        d = MembraneConfig()  # the shipped configs run at the default resolution (TP2: wider strips of 2 mm rows)
+        assert (m.edge, m.coarse_edge, m.fine_half_size) == (d.edge, d.coarse_edge, d.fine_half_size)
+        assert m.band_edge == (0.002 if path.stem == "tp2" else d.band_edge)
     if path.stem.startswith("tp"):
         assert cfg.panel.name == path.stem.upper()
     if path.stem == "default":

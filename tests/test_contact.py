@@ -83,11 +83,14 @@ def test_scene_refinement_follows_the_supports_and_survives_support_moves():
     membrane = MembraneConfig(edge=0.02, coarse_edge=0.03, band_edge=0.002, band_half_width=0.02)
     sc = default_scene(membrane=membrane)
     assert all(np.array_equal(line, s.array[:, [0, 2]]) for line, s in zip(sc.membrane.band_lines, sc.supports))
-    # strips: along the board at x = 0.13 (away from the corners) every triangle is at most 2 mm wide across it
+    # strips: along the board at x = 0.13 (away from the corners) every triangle within the core of the
+    # strip (6 mm either side) is at most 2 mm wide across it, and at most 2 mm x 1.25^k beyond
     P = sc.mesh.V_rest[sc.mesh.F]
     c = P.mean(1)
-    inside = (np.abs(c[:, 0] - 0.13) < 0.018) & (np.abs(c[:, 2]) < 0.09)
-    assert inside.sum() > 100 and np.ptp(P[inside][:, :, 0], axis=1).max() <= 0.002 + 1e-9
+    core = (np.abs(c[:, 0] - 0.13) < membrane.band_core - 0.002) & (np.abs(c[:, 2]) < 0.09)
+    assert core.sum() > 100 and np.ptp(P[core][:, :, 0], axis=1).max() <= 0.002 + 1e-9
+    strip = (np.abs(c[:, 0] - 0.13) < 0.018) & (np.abs(c[:, 2]) < 0.09)
+    assert np.ptp(P[strip][:, :, 0], axis=1).max() <= 0.002 + 0.25 * (0.02 - membrane.band_core) + 1e-9
     # the grid layout: x-lines every 2 mm across the same board, over the whole membrane
     grid = default_scene(membrane=dataclasses.replace(membrane, layout="grid"))
     for axis in (0, 2):
@@ -167,10 +170,12 @@ def test_polyline_closest_points_in_numpy_and_jax_agree_with_dense_sampling():
     np.testing.assert_allclose(hit.arc, arc[j], atol=2 * step)
 
 
-def test_edge_test_finds_every_edge_sample_inside_a_pipe():
+@pytest.mark.parametrize("edge_depth", [0.0, 0.002])
+def test_edge_test_finds_every_edge_sample_inside_a_pipe(edge_depth):
     """On a mesh coarser than the pipe, edges pass through it between their vertices. Only edges
     near a pipe are sampled (the rest cannot reach it): the hits and depths must equal a
-    brute-force test of every edge's samples at 1/4, 1/2, 3/4, the nearer free endpoint hit."""
+    brute-force test of every edge's samples at 1/4, 1/2, 3/4, the nearer free endpoint hit,
+    counting a sample only where it is deeper than ``edge_depth`` and then by its depth beyond it."""
     from flexmold_jax import rectangle
 
     mesh = rectangle(0.2, 0.2, 8, 8)  # 28.6 mm edges, no vertex on the pipe's axis x = 0
@@ -179,18 +184,20 @@ def test_edge_test_finds_every_edge_sample_inside_a_pipe():
                                 np.zeros(mesh.n_vertices)], 1)
     free = ~mesh.boundary_vertex
     E = mesh.edges
-    got = project_to_pipes(X, free, PIPE, np.array([R]), edges=E)
+    got = project_to_pipes(X, free, PIPE, np.array([R]), edges=E, edge_depth=edge_depth)
     d = _brute_distances(X, PIPE)[:, 0]
     hit, depth = free & (d < R), np.where(free, R - d, -np.inf)
     near = np.where(d[E[:, 0]] <= d[E[:, 1]], E[:, 0], E[:, 1])
     pick = np.where(free[near], near, np.where(near == E[:, 0], E[:, 1], E[:, 0]))
     for t in (0.25, 0.5, 0.75):
         de = _brute_distances((1 - t) * X[E[:, 0]] + t * X[E[:, 1]], PIPE)[:, 0]
-        inside = (de < R) & free[pick]
+        inside = (de < R - edge_depth) & free[pick]
         hit[pick[inside]] = True
-        np.maximum.at(depth, pick[inside], (R - de)[inside])
+        np.maximum.at(depth, pick[inside], (R - de - edge_depth)[inside])
     edge_only = hit & ~(free & (d < R))
     assert edge_only.sum() >= 3  # the case this test is about: contacts that only an edge sees
+    if edge_depth:  # and some that the threshold leaves to the vertex test
+        assert (project_to_pipes(X, free, PIPE, np.array([R]), edges=E).hit & ~got.hit).sum() >= 2
     assert np.array_equal(got.hit, hit)
     measured = np.isfinite(got.depth)  # free vertices within reach of the pipe
     assert np.all(depth[~measured] < 0) and measured.sum() > 10

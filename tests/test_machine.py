@@ -277,3 +277,26 @@ def test_supports_the_inflation_cannot_clear_give_a_clear_error():
                        schedule=Schedule(inflate_pressure=50.0, max_inflate_pressure=100.0))
     with pytest.raises(DeflationError, match="does not clear"):
         deflate(sc)
+
+
+def test_penetration_limit_is_the_strips_row_gap_unless_set():
+    """A row one spacing b beyond the contact line stands about b^2 / (2R) off the pipe: that is how deep a
+    load step may go (at most 0.3 mm, and 0.3 mm without strips); an explicit schedule value wins."""
+    R = 0.005 + 0.003 / 2
+    assert default_scene().penetration_limit == pytest.approx(MembraneConfig().band_edge ** 2 / (2 * R))
+    assert default_scene(membrane=MembraneConfig(band_edge=0.004)).penetration_limit == 3e-4
+    assert default_scene(membrane=COARSE).penetration_limit == 3e-4
+    assert default_scene(schedule=Schedule(max_penetration=1e-4)).penetration_limit == 1e-4
+    with pytest.raises(ValueError, match="max_penetration"):
+        Schedule(max_penetration=-1e-4)
+
+
+def test_edge_test_depth_spares_the_strips_chords_but_not_a_coarse_mesh():
+    """On strips a chord between two rows on a pipe dips in by b^2 / (8R) < 0.1 mm, so edges count only
+    deeper than that; without strips (cells larger than the pipe) every edge through a pipe counts."""
+    from flexmold_jax.machine import ContactConfig
+
+    R = 0.005 + 0.003 / 2
+    assert MembraneConfig().band_edge ** 2 / (8 * R) < default_scene().edge_depth == 1e-4
+    assert default_scene(membrane=COARSE).edge_depth == 0.0
+    assert default_scene(contact=ContactConfig(edge_depth=0.0)).edge_depth == 0.0

@@ -5,6 +5,7 @@ import pytest
 from flexmold_jax import Mesh, MeshError, rectangle, rectangle_by_edge
 from flexmold_jax import mesh as fmesh
 from flexmold_jax.geometry.polyline import closest_on_polyline
+from flexmold_jax.machine import MembraneConfig
 
 
 def test_rectangle_topology_counts_and_orientation():
@@ -130,3 +131,91 @@ def test_strip_mesh_rejects_bad_strips():
         fmesh.strip_mesh(xs, zs, [np.array([[0.0, -0.05], [0.0, 0.05]])], across=0.01, along=0.005, half_width=0.01)
     with pytest.raises(fmesh.MeshError, match="polyline"):
         fmesh.strip_mesh(xs, zs, [np.array([[0.0, 0.05]])], across=0.002, along=0.005, half_width=0.01)
+
+
+def _offsets_of(mesh, line, lo, hi):
+    """Distances (mm, rounded to 1e-6 mm) to the straight ``line`` (along z) of the vertices within 30 mm
+    of its middle whose distance lies in [lo, hi) m: the strip's rows there, plus any node Triangle added."""
+    V = mesh.V_rest[:, [0, 2]]
+    cp = closest_on_polyline(line, V)
+    sel = (np.abs(V[:, 1] - line[:, 1].mean()) < 0.03) & (cp.distance >= lo) & (cp.distance < hi)
+    return np.unique(np.round(cp.distance[sel] * 1e3, 6))
+
+
+def test_strip_rows_survive_up_to_the_aspect_bound_and_longer_cells_are_refused():
+    """Triangle keeps every angle >= 10 degrees: strip cells up to 5.67:1 stay rows of nodes (no node is
+    added inside a strip), longer ones are refused before meshing, by the mesher and by the config."""
+    xs = zs = fmesh.graded_coordinates(0.4, 0.02, 0.1, 0.04)
+    line = np.array([[0.05, -0.12], [0.05, 0.12]])
+    rows = np.round(np.linspace(0.0, 0.01, 6) * 1e3, 6)  # 2 mm rows out to the 10 mm half width
+    m = fmesh.strip_mesh(xs, zs, [line], across=0.002, along=0.0112, half_width=0.01)  # 5.6:1
+    assert np.array_equal(_offsets_of(m, line, 0.0, 0.0099), rows[:-1])
+    assert fmesh.max_strip_aspect() == pytest.approx(1 / np.tan(np.radians(10.0)))
+    with pytest.raises(fmesh.MeshError, match="longer than 5.67:1"):
+        fmesh.strip_mesh(xs, zs, [line], across=0.002, along=0.012, half_width=0.01)
+    # the config: band_along follows band_edge at 5:1 unless given, and a longer one is refused with the reason
+    assert MembraneConfig(band_edge=0.0015).band_along == pytest.approx(0.0075)
+    with pytest.raises(ValueError, match="band_along .* more than 5.67 x band_edge"):
+        MembraneConfig(band_edge=0.0015, band_along=0.01)
+
+
+def test_graded_strip_rows_are_fine_in_the_core_and_grow_by_at_most_a_quarter_beyond():
+    xs = zs = fmesh.graded_coordinates(0.4, 0.02, 0.1, 0.04)
+    line = np.array([[0.05, -0.12], [0.05, 0.12]])
+    m = fmesh.strip_mesh(xs, zs, [line], across=0.001, along=0.005, half_width=0.012, core=0.004)
+    rows = _offsets_of(m, line, 0.0, 0.0119) / 1e3
+    assert np.allclose(rows[:5], np.arange(5) * 0.001)  # the core: 1 mm rows out to 4 mm
+    gaps = np.diff(rows[4:])
+    assert gaps.min() > 0.001 and np.all(gaps[1:] / gaps[:-1] <= 1.25 + 1e-6)  # graded beyond it
+    uniform = fmesh.strip_mesh(xs, zs, [line], across=0.001, along=0.005, half_width=0.012)
+    assert m.n_vertices < 0.8 * uniform.n_vertices
+
+
+def test_staggered_rows_take_every_position_across_the_board_in_turn():
+    """With stagger 4 the rows of consecutive stations sit a quarter spacing apart across the board
+    (centred on it), cycling every four stations; Triangle adds no node inside the sheared strip."""
+    xs = zs = fmesh.graded_coordinates(0.4, 0.02, 0.1, 0.04)
+    line = np.array([[0.05, -0.12], [0.05, 0.12]])
+    m = fmesh.strip_mesh(xs, zs, [line], across=0.001, along=0.005, half_width=0.004, stagger=4)
+    V = m.V_rest[:, [0, 2]]
+    inner = (np.abs(V[:, 0] - 0.05) < 0.0035) & (np.abs(V[:, 1]) < 0.06)
+    phase = np.round(((V[inner, 0] - 0.05) * 1e3) % 1.0, 6)  # position across, in row spacings
+    assert np.allclose(np.unique(phase), [0.125, 0.375, 0.625, 0.875])
+    stations = np.unique(np.round(V[inner, 1], 9))
+    by_station = [np.round(((V[inner][np.isclose(V[inner, 1], z), 0] - 0.05) * 1e3) % 1.0, 6) for z in stations]
+    assert all(len(set(p)) == 1 for p in by_station)  # one position per station: the rows are whole
+    step = np.diff([p[0] for p in by_station]) % 1.0  # a quarter spacing from one station to the next
+    assert len(stations) > 20 and np.allclose(np.minimum(step, 1.0 - step), 0.25)
+
+
+def test_the_default_membrane_mesh_keeps_every_angle_at_or_above_ten_degrees():
+    """Triangle's bound holds on the default machine mesh (strips staggered and graded, corners where two
+    strips cross): no sliver anywhere, and the strip cells keep their 5:1 shape (angles near 11 degrees)."""
+    from flexmold_jax.machine import default_scene
+
+    m = default_scene().mesh
+    P = m.V_rest[m.F][:, :, [0, 2]]
+    angles = []
+    for k in range(3):
+        u, v = P[:, (k + 1) % 3] - P[:, k], P[:, (k + 2) % 3] - P[:, k]
+        angles.append(np.degrees(np.arccos(np.sum(u * v, 1) / np.linalg.norm(u, axis=1) / np.linalg.norm(v, axis=1))))
+    angles = np.stack(angles, 1)
+    assert angles.min() >= fmesh.STRIP_MIN_ANGLE - 1e-6
+    assert np.sum(angles.min(1) < 13.0) > 1000  # the strips' long cells are there
+
+
+def test_golden_stagger_gives_every_station_its_own_position_and_keeps_the_rows():
+    """stagger="golden": the rows of station j sit at frac(j phi) - 1/2 of a spacing across the board, so no two
+    stations along a strip share a position, and Triangle adds no node inside the strip."""
+    xs = zs = fmesh.graded_coordinates(0.4, 0.02, 0.1, 0.04)
+    line = np.array([[0.05, -0.12], [0.05, 0.12]])
+    m = fmesh.strip_mesh(xs, zs, [line], across=0.001, along=0.005, half_width=0.004, stagger="golden")
+    V = m.V_rest[:, [0, 2]]
+    inner = (np.abs(V[:, 0] - 0.05) < 0.0035) & (np.abs(V[:, 1]) < 0.06)
+    stations = np.unique(np.round(V[inner, 1], 9))
+    by_station = [np.round(((V[inner][np.isclose(V[inner, 1], z), 0] - 0.05) * 1e3) % 1.0, 6) for z in stations]
+    assert all(len(set(p)) == 1 for p in by_station)  # whole rows at every station
+    positions = np.array([p[0] for p in by_station])
+    assert len(stations) > 20 and len(np.unique(np.round(positions, 4))) == len(stations)
+    with pytest.raises(fmesh.MeshError, match="stagger"):
+        fmesh.strip_mesh(xs, zs, [line], across=0.001, along=0.005, half_width=0.004, stagger="random")

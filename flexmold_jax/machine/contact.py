@@ -172,7 +172,8 @@ class Projection(NamedTuple):
     touched: np.ndarray
 
 
-def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None) -> Projection:
+def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edges=None, X_prev=None,
+                     edge_depth: float = 0.0) -> Projection:
     """Find penetrating free vertices and their projections onto the pipe surfaces.
 
     Args:
@@ -184,6 +185,10 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
             whose interior passes inside a pipe (sampled at 1/4, 1/2, 3/4) makes
             its free endpoint nearer the pipe a contact too. On meshes coarser
             than the pipe this closes the contact line that the vertex test misses.
+        edge_depth: with ``edges``, a sample counts only where it is deeper than this inside
+            a pipe, m; its depth is reported less this. A chord between two vertices on a pipe
+            dips in by its length squared over 8R: a threshold above that leaves the fine
+            strips along the boards to the vertex test and catches coarse edges.
         X_prev: optional (n, 3) positions at the start of the load step. A vertex
             that was outside its pipe there and is inside now sticks where its
             path first touched the pipe (:func:`first_touch`: no slip from the
@@ -217,11 +222,11 @@ def project_to_pipes(X, free, segments, seg_radius, tolerance: float = 0.0, edge
         # pipe by that bound are measured (all three samples of every near edge, in one query)
         t = np.array([0.25, 0.5, 0.75])
         lower = np.maximum(d[a][None] - t[:, None] * length[None], d[b][None] - (1 - t)[:, None] * length[None])
-        j, i = np.nonzero(lower < seg_radius.max() + tolerance)
+        j, i = np.nonzero(lower < seg_radius.max() + tolerance - edge_depth)
         de, _, se = segment_distances((1 - t[j, None]) * X[a[i]] + t[j, None] * X[b[i]], segments, within=reach)
-        inside = de < seg_radius[se] + tolerance
+        inside = de < seg_radius[se] + tolerance - edge_depth
         hit[pick[i][inside]] = True
-        np.maximum.at(depth, pick[i][inside], (seg_radius[se] - de)[inside])
+        np.maximum.at(depth, pick[i][inside], (seg_radius[se] - de - edge_depth)[inside])
     direction = (X - c) / np.maximum(d, 1e-300)[:, None]
     projected = np.where(hit[:, None], c + R[:, None] * direction, X)
     touched = np.zeros(hit.shape, bool)

@@ -249,7 +249,7 @@ class MachineRun:
         c = self.scene.contact
         return project_to_pipes(X, ~self.pinned, self.segments, self.seg_radius, c.tolerance,
                                 self.mesh.edges if c.test == "edge" else None,
-                                X_prev if c.projection == "path" else None)
+                                X_prev if c.projection == "path" else None, self.scene.edge_depth)
 
     def project_and_pin(self, sol, p, step_index, polish: bool = True, x_prev=None) -> Solution:
         """Project and pin penetrating vertices and re-solve until none penetrates.
@@ -288,13 +288,13 @@ class MachineRun:
 
         ``stop(sol) -> bool`` ends the descent early (sensor mode). Returns (solution, pressure).
         """
-        sched = self.scene.schedule
+        sched, limit = self.scene.schedule, self.scene.penetration_limit
         step = sched.step
         p = p_from
         while p > p_to + 1e-9:
             p_next = max(p - step, p_to)
             trial, depth = self.step_to(sol.x, p_next)
-            too_deep = sched.adaptive and depth > sched.max_penetration
+            too_deep = sched.adaptive and depth > limit
             if (trial is None or too_deep) and step > sched.min_step * (1 + 1e-9):
                 step = max(step / 2, sched.min_step)
                 continue
@@ -324,7 +324,7 @@ class MachineRun:
                 self.bar.update(1)
                 self.bar.set_postfix(p=f"{p_next:.1f} Pa", contacts=int((self.curve >= 0).sum()))
             p = p_next
-            if sched.adaptive and depth < sched.max_penetration / 4:
+            if sched.adaptive and depth < limit / 4:
                 step = min(2 * step, sched.step)
             if stop is not None and stop(sol):
                 break

@@ -35,10 +35,20 @@ import numpy as np
 
 from ..material import Material
 from ..geometry.polyline import closest_on_polyline
-from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid, strip_mesh
+from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid, max_strip_aspect, strip_mesh
 
-__all__ = ["membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
+__all__ = ["STRIP_ASPECT", "MAX_PENETRATION", "EDGE_DEPTH", "membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
            "MachineScene", "default_scene", "square_supports"]
+
+
+MAX_PENETRATION = 3e-4
+"""The deepest a load step may push a vertex into a pipe without refinement, m (0.3 mm)."""
+EDGE_DEPTH = 1e-4
+"""How deep an edge's interior must go into a pipe for the edge test on a membrane with strips, m (0.1 mm)."""
+
+STRIP_ASPECT = 5.0
+"""``band_along / band_edge`` when ``band_along`` is left out: strip cells of 5:1, inside the 5.67:1
+that Triangle's 10 degree bound leaves them (:func:`~flexmold_jax.mesh.max_strip_aspect`)."""
 
 
 def _require(ok: bool, message: str):
@@ -50,10 +60,10 @@ def _require(ok: bool, message: str):
 class MembraneConfig:
     """Membrane size and mesh.
 
-    The defaults (10 mm in the centre, 30 mm toward the clamp, strips of 2 x 10 mm cells along
-    each board: 5,198 vertices on the default scene) come from the resolution study
-    (``docs/machine.md``): the cheapest mesh at 2 mm across the boards, 0.089 mm (mean) from a
-    1 x 5 mm reference; the error falls about as the square of ``band_edge``.
+    The defaults (10 mm in the centre, 30 mm toward the clamp, strips along each board with rows
+    1.5 mm apart within 6 mm of its centerline, graded to 3 mm at 15 mm, stations 7.5 mm apart and
+    the rows staggered across by a quarter spacing from station to station: 5,607 vertices on the
+    default scene) come from the resolution study (``docs/machine.md``).
 
     Attributes:
         width, depth: clamp frame inner size along x and z, m (paper: 0.66 x 0.88).
@@ -70,6 +80,19 @@ class MembraneConfig:
             the panel by millimetres (``docs/machine.md``, resolution study).
         band_half_width: how far the refinement reaches either side of a board's centerline, m
             (covers the contact arc, about 2R, plus what a design moves the board).
+        band_core: how far the rows at ``band_edge`` reach either side of a board's centerline, m
+            ("strips"); beyond it the rows' spacing grows by 1.25 per row (at most ``band_along``)
+            out to ``band_half_width``. None: ``band_edge`` all the way.
+        band_stagger: the rows of consecutive stations are shifted across the board by a quarter of
+            ``band_edge`` in turn (4, default; 1: rows parallel to the board). The contact line lies
+            between two rows, and where it lies moves the panel (on 1 mm parallel rows by up to
+            0.1 mm, ``docs/machine.md``); staggered, every board meets every position of the rows
+            every four stations (30 mm on the default strips), the error alternates along the board
+            and dies out before the panel region, and a board that moves across its strip no
+            longer changes it (the panel's spread over the positions falls to 0.003-0.016 mm).
+            "golden": station j shifted by frac(j phi) - 1/2 of ``band_edge`` (phi the golden
+            ratio), so that no two stations share a position and no set of them sticks at once
+            (a smoother answer to a board moved across its strip; not yet the default).
         layout: how the boards are refined. "strips" (default): a structured strip along each
             board, ``band_edge`` across by ``band_along`` along, in a constrained Delaunay mesh
             (:func:`~flexmold_jax.mesh.strip_mesh`); it follows a board in any direction and
@@ -77,7 +100,11 @@ class MembraneConfig:
             that run along z and vice versa, over the membrane's whole length (the older layout;
             a skewed board widens its band).
         band_along: node spacing along a board inside its strip, m ("strips"; refined to
-            ``band_edge`` where two strips cross).
+            ``band_edge`` where two strips cross). None (default): :data:`STRIP_ASPECT` times
+            ``band_edge``, so that refining across refines along too. An explicit value above
+            :func:`~flexmold_jax.mesh.max_strip_aspect` (5.67) times ``band_edge`` is refused:
+            Triangle would break such cells up with extra nodes, and the membrane on those
+            meshes is measured up to 1 mm off (``docs/machine.md``).
         band_lines: the boards' centerlines in plan, ((x, z), ...) per board, m, that the
             refinement follows. Left empty, a scene fills them in from its supports when it is
             created (and keeps them when only the supports are replaced, so a design's mesh
@@ -90,10 +117,12 @@ class MembraneConfig:
     coarse_edge: float | None = 0.03
     fine_half_size: float = 0.17
     pattern: Literal["regular", "alternating"] = "alternating"
-    band_edge: float | None = 0.002
+    band_edge: float | None = 0.0015
     band_half_width: float = 0.015
+    band_core: float | None = 0.006
+    band_stagger: int | Literal["golden"] = 4
     layout: Literal["strips", "grid"] = "strips"
-    band_along: float = 0.01
+    band_along: float | None = None
     band_lines: tuple[tuple[tuple[float, float], ...], ...] = ()
 
     def __post_init__(self):
@@ -109,10 +138,23 @@ class MembraneConfig:
         if self.band_edge is not None and self.band_edge >= self.edge:
             object.__setattr__(self, "band_edge", None)
         _require(self.band_half_width > 0, f"membrane.band_half_width must be positive, found {self.band_half_width}")
+        _require(self.band_stagger == "golden" or (isinstance(self.band_stagger, int) and self.band_stagger >= 1),
+                 f"membrane.band_stagger must be a whole number >= 1 or 'golden', found {self.band_stagger!r}")
+        _require(self.band_core is None or 0 < self.band_core <= self.band_half_width,
+                 f"membrane.band_core must lie in (0, band_half_width = {self.band_half_width}], found {self.band_core}")
         _require(self.layout in ("strips", "grid"), f"membrane.layout must be 'strips' or 'grid', found {self.layout!r}")
-        _require(self.band_along > 0, f"membrane.band_along must be positive, found {self.band_along}")
-        if self.band_edge is not None and self.band_along < self.band_edge:
-            object.__setattr__(self, "band_along", self.band_edge)
+        _require(self.band_along is None or self.band_along > 0,
+                 f"membrane.band_along must be positive, found {self.band_along}")
+        if self.band_edge is not None:
+            if self.band_along is None:
+                object.__setattr__(self, "band_along", STRIP_ASPECT * self.band_edge)
+            elif self.band_along < self.band_edge:
+                object.__setattr__(self, "band_along", self.band_edge)
+            limit = max_strip_aspect() * self.band_edge
+            _require(self.layout != "strips" or self.band_along <= limit * (1 + 1e-9),
+                     f"membrane.band_along = {self.band_along:g} m is more than {max_strip_aspect():.2f} x band_edge "
+                     f"({limit:.4g} m): Triangle would split such strip cells with extra nodes and the strips "
+                     f"lose their rows (leave band_along out: it follows band_edge at {STRIP_ASPECT:g}:1)")
         _require(all(len(line) >= 2 and all(len(p) == 2 for p in line) for line in self.band_lines),
                  f"membrane.band_lines must hold polylines of (x, z) points, found {self.band_lines}")
         _require(self.width > 0 and self.depth > 0, f"membrane size must be positive, found {self.width} x {self.depth}")
@@ -183,7 +225,7 @@ def membrane_mesh(m: MembraneConfig) -> Mesh:
         zs = graded_coordinates(m.depth, m.edge, m.fine_half_size, m.coarse_edge)
     if refined and m.layout == "strips":
         return strip_mesh(xs, zs, [np.asarray(line) for line in m.band_lines], across=m.band_edge,
-                          along=m.band_along, half_width=m.band_half_width)
+                          along=m.band_along, half_width=m.band_half_width, core=m.band_core, stagger=m.band_stagger)
     return grid(xs, zs, pattern=m.pattern)
 
 
@@ -235,9 +277,12 @@ class Schedule:
         step: initial deflation step, Pa.
         min_step: smallest step the adaptive halving may take, Pa.
         max_penetration: a step that pushes a free vertex deeper than this into
-            a pipe is retried at half the step, m. The default 0.3 mm is converged
-            on the default scene: 0.1 mm moved the panel centre by 0.008 mm, while
-            1.5 mm put it 0.34 mm lower (``docs/machine.md``).
+            a pipe is retried at half the step, m. None (default): the gap between a pipe
+            and the strip's next row of nodes beyond the contact line, band_edge^2 / (2R),
+            at most 0.3 mm (:attr:`MachineScene.penetration_limit`): a step then moves the
+            contact line by about one row. Deeper steps stick rows that the membrane, held by
+            the rows stuck before them, would not have reached: on 1 mm strips 0.3 mm put the
+            default scene's panel 0.04 mm low, on 0.5 mm strips 0.08 mm (``docs/machine.md``).
         path_spacing: the path of every free vertex over a load step is sampled this
             often, m, and a path that went deeper than ``max_penetration`` into a pipe
             halves the step too, even where it ends outside again: a step that carries the
@@ -251,7 +296,7 @@ class Schedule:
     clearance: float = 0.002
     step: float = 200.0
     min_step: float = 2.0
-    max_penetration: float = 0.0003
+    max_penetration: float | None = None
     path_spacing: float | None = 0.0015
     adaptive: bool = True
 
@@ -259,7 +304,8 @@ class Schedule:
         _require(0 < self.inflate_pressure <= self.max_inflate_pressure,
                  f"need 0 < inflate_pressure <= max_inflate_pressure, found {self.inflate_pressure}, {self.max_inflate_pressure}")
         _require(self.step > 0 and 0 < self.min_step <= self.step, f"need 0 < min_step <= step, found {self.min_step}, {self.step}")
-        _require(self.max_penetration > 0 and self.clearance >= 0, "max_penetration must be > 0 and clearance >= 0")
+        _require((self.max_penetration is None or self.max_penetration > 0) and self.clearance >= 0,
+                 "max_penetration must be > 0 and clearance >= 0")
         _require(self.path_spacing is None or self.path_spacing > 0,
                  f"path_spacing must be None or a positive length in m, found {self.path_spacing}")
 
@@ -274,6 +320,16 @@ class ContactConfig:
             endpoint of such an edge is projected); "vertex": vertices only (the
             paper's literal test; on meshes coarser than the pipe the membrane
             can then slip between vertices through the pipe).
+        edge_depth: with the edge test, an edge counts only where its interior goes deeper than
+            this into a pipe, m. None (default): :data:`EDGE_DEPTH` (0.1 mm) on a membrane with
+            strips, 0 without (:attr:`MachineScene.edge_depth`). Between two vertices on a pipe a
+            chord of length L dips in by L^2 / (8R), 0.04 mm across the default 1.5 mm strips:
+            there the test is the vertex test, which sticks a vertex only where it touches; long
+            edges (a board that left its strip) are still caught before a pipe slips between
+            their vertices. 0 is the edge test at any depth: on 2 mm strips it sticks about twice
+            the vertices and takes 2.4 times as long, and puts the panel 0.045 mm higher; on a
+            mesh without strips, whose cells are larger than the pipe, it is what holds the
+            membrane on the boards.
         tolerance: widens the test to d < R + tolerance, m.
         max_rounds: projection and re-solve rounds per load step.
         projection: where a penetrating vertex sticks: "path" (default) where its
@@ -305,6 +361,7 @@ class ContactConfig:
 
     test: Literal["edge", "vertex"] = "edge"
     projection: Literal["path", "radial"] = "path"
+    edge_depth: float | None = None
     tolerance: float = 0.0
     max_rounds: int = 60
     loose_tol: float = 1e-4
@@ -313,8 +370,9 @@ class ContactConfig:
     chord_contraction: float = 0.5
 
     def __post_init__(self):
-        _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0,
-                 "contact.tolerance >= 0, max_rounds >= 1 and loose_tol > 0 required")
+        _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0
+                 and (self.edge_depth is None or self.edge_depth >= 0),
+                 "contact.tolerance >= 0, edge_depth >= 0, max_rounds >= 1 and loose_tol > 0 required")
         _require(0 < self.chord_contraction < 1,
                  f"contact.chord_contraction must lie in (0, 1), found {self.chord_contraction}")
 
@@ -376,6 +434,28 @@ class MachineScene:
     def contact_radius(self, i: int = 0) -> float:
         """R = r + h/2 of support i, m."""
         return self.supports[i].radius + self.material.h / 2
+
+    @property
+    def penetration_limit(self) -> float:
+        """How deep a load step may push a free vertex into a pipe, m: ``schedule.max_penetration``,
+        or (None) the row gap band_edge^2 / (2R) of the refinement, R the smallest contact radius,
+        at most :data:`MAX_PENETRATION` (and that without refinement)."""
+        if self.schedule.max_penetration is not None:
+            return self.schedule.max_penetration
+        m = self.membrane
+        if m.band_edge is None or not m.band_lines:
+            return MAX_PENETRATION
+        R = min(self.contact_radius(i) for i in range(len(self.supports)))
+        return min(MAX_PENETRATION, m.band_edge ** 2 / (2 * R))
+
+    @property
+    def edge_depth(self) -> float:
+        """How deep an edge's interior must go into a pipe to count in the edge test, m:
+        ``contact.edge_depth``, or (None) :data:`EDGE_DEPTH` on a membrane with strips and 0 without."""
+        if self.contact.edge_depth is not None:
+            return self.contact.edge_depth
+        m = self.membrane
+        return EDGE_DEPTH if m.band_edge is not None and m.band_lines else 0.0
 
     @property
     def mesh(self) -> Mesh:

@@ -28,7 +28,7 @@ import sparsax
 
 __all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "unit_columns",
            "symmetric_matvec", "cg_solve", "full_from_upper", "cholmod_solve", "klu_solve", "BLAS_THREADS",
-           "set_blas_threads"]
+           "set_blas_threads", "clear_factor_cache"]
 
 METHODS = ("cholmod", "klu", "scipy", "cg")
 
@@ -54,6 +54,14 @@ def set_blas_threads(n: int) -> int:
 
 
 set_blas_threads(BLAS_THREADS)
+
+
+def clear_factor_cache() -> None:
+    """Free what sparsax keeps between solves: the symbolic analysis of every sparsity pattern seen
+    and up to 8 numeric factors per pattern (a documented cache of sparsax's). A process that
+    solves on many meshes, such as a resolution study, otherwise keeps them all (13 GB after
+    twenty meshes of 5,000 to 27,000 vertices); the next solve of a pattern recomputes them."""
+    sparsax.clear_cache()
 
 
 class NotPositiveDefinite(ArithmeticError):
