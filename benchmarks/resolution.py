@@ -164,8 +164,8 @@ def main():
     ap.add_argument("--across", type=float, nargs="*", default=ACROSS, help="strip row spacings, m, coarse to fine")
     ap.add_argument("--phases", type=int, default=4, help="phases of the rows per spacing")
     ap.add_argument("--edges", type=float, nargs="*", default=EDGES, help="nested centre edges, m, coarse to fine")
-    ap.add_argument("--stagger", type=int, default=MembraneConfig().band_stagger,
-                    help="membrane.band_stagger (1: rows parallel to the boards)")
+    ap.add_argument("--stagger", type=lambda v: int(v) if v.isdigit() else v, default=MembraneConfig().band_stagger,
+                    help="membrane.band_stagger (1: rows parallel to the boards; 'golden')")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--design", type=Path, default=None, help="a Table-1 panel's design folder (curves.csv, metrics.json)")
     ap.add_argument("--also", nargs="*", default=[], metavar="KEY=VALUE,...",

@@ -92,7 +92,8 @@ class MembraneConfig:
             longer changes it (the panel's spread over the positions falls to 0.003-0.016 mm).
             "golden": station j shifted by frac(j phi) - 1/2 of ``band_edge`` (phi the golden
             ratio), so that no two stations share a position and no set of them sticks at once
-            (a smoother answer to a board moved across its strip; not yet the default).
+            (a smoother answer to a board moved across its strip, but on the TP1 design a
+            larger spread over the rows' positions, 0.029 mm at 1.5 mm rows; docs/machine.md).
         layout: how the boards are refined. "strips" (default): a structured strip along each
             board, ``band_edge`` across by ``band_along`` along, in a constrained Delaunay mesh
             (:func:`~flexmold_jax.mesh.strip_mesh`); it follows a board in any direction and
