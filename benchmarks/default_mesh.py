@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexmold_jax.machine import ContactConfig, MembraneConfig, Schedule, deflate, default_scene
+from flexmold_jax.machine import deflate, default_scene
 from flexmold_jax.output import write_json
 
 ROOT = Path(__file__).resolve().parents[1]

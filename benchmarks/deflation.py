@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 import flexmold_jax as fm
+from flexmold_jax.design.icp import icp_pose
+from flexmold_jax.design.metrics import table1_metrics
 from flexmold_jax.experiment import load_design_config
 from flexmold_jax.machine import Support
 
@@ -53,6 +55,19 @@ def table1_scene(panel: str, design: Path | None = None):
                      for i in np.unique(C[:, 0]).astype(int))
     scene = load_design_config(ROOT / "experiments" / "configs" / f"{panel.lower()}.toml").machine.scene(supports)
     return replace(scene, membrane=scene.membrane.with_bands(supports)), float(metrics["p_star_pa"])
+
+
+def reverify(scene, p, target, R, t, icp_dofs):
+    """A design's boards re-simulated as its verification does: ``scene`` deflated from scratch to ``p`` Pa,
+    the target's pose re-fitted by ICP from (R, t), scored with the Table-1 metrics. Returns (the deflation,
+    the metrics, the deflation's seconds)."""
+    t0 = time.perf_counter()
+    ver = fm.deflate(scene, p=p)
+    seconds = time.perf_counter() - t0
+    res = icp_pose(ver.x, scene.mesh.F, target.points, R, t, target.weights, dofs=icp_dofs)
+    metrics = table1_metrics(ver.x, scene.mesh.F, target.with_pose(res.R, res.t).posed,
+                             bbox=np.ptp(target.points, axis=0))
+    return ver, metrics, seconds
 
 
 def _counting(module, name, counter, key):

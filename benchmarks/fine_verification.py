@@ -18,29 +18,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from flexmold_jax.design.icp import icp_pose
-from flexmold_jax.design.metrics import table1_metrics
 from flexmold_jax.design.pressure import Target
 from flexmold_jax.experiment import load_design_config
-from flexmold_jax.machine import ContactConfig, MembraneConfig, deflate, height_at
+from flexmold_jax.machine import ContactConfig, MembraneConfig, height_at
 from flexmold_jax.output import write_json
-from deflation import PANELS, table1_scene
+from deflation import PANELS, reverify, table1_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def verify(scene, p_star, target: Target, R, t, opts):
     """(Table-1 metrics at the re-fitted pose, seconds, vertices, membrane (n, 3), faces)."""
-    t0 = time.perf_counter()
-    ver = deflate(scene, p=p_star)
-    seconds = time.perf_counter() - t0
-    res = icp_pose(ver.x, scene.mesh.F, target.points, R, t, target.weights, dofs=opts.ablation.icp_dofs)
-    m = table1_metrics(ver.x, scene.mesh.F, target.with_pose(res.R, res.t).posed, bbox=np.ptp(target.points, axis=0))
+    ver, m, seconds = reverify(scene, p_star, target, R, t, opts.ablation.icp_dofs)
     return m, seconds, scene.mesh.n_vertices, ver.x, scene.mesh.F
 
 

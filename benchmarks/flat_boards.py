@@ -25,19 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from flexmold_jax.design.icp import icp_pose
-from flexmold_jax.design.metrics import table1_metrics
 from flexmold_jax.design.parametrization import plane_fit
 from flexmold_jax.design.pipeline import initial_design
 from flexmold_jax.design.pressure import Target
 from flexmold_jax.design.search import with_curves
 from flexmold_jax.experiment import load_design_config
-from flexmold_jax.machine import deflate
 from flexmold_jax.output import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from deflation import design_file  # noqa: E402
+from deflation import design_file, reverify  # noqa: E402
 
 
 def flattened(curves):
@@ -74,7 +71,6 @@ def main():
     flat, off = flattened(curves)
     R, t = np.asarray(metrics["pose"]["R"]), np.asarray(metrics["pose"]["t_m"])
     target = Target.from_panel(panel, R, t, samples=cfg.design.target_samples)
-    bbox = np.ptp(target.points, axis=0)
     rel = lambda q: str(q.resolve().relative_to(ROOT)) if q.resolve().is_relative_to(ROOT) else str(q)
     out = dict(config=rel(args.config), design=rel(args.design),
                p_star_pa=metrics["p_star_pa"], reported_verification_mae_mm=metrics["verification"]["mae_mm"],
@@ -87,10 +83,7 @@ def main():
                             ("rebanded", rebanded, curves)):
         t0 = time.perf_counter()
         scene = with_curves(base, cs)
-        ver = deflate(scene, p=metrics["p_star_pa"])
-        F = scene.mesh.F
-        fit = icp_pose(ver.x, F, target.points, R, t, target.weights, dofs=cfg.design.ablation.icp_dofs)
-        m = table1_metrics(ver.x, F, target.with_pose(fit.R, fit.t).posed, bbox=bbox)
+        _, m, _ = reverify(scene, metrics["p_star_pa"], target, R, t, cfg.design.ablation.icp_dofs)
         out[label] = dict(mae_mm=m["mae_mm"], max_mm=m["max_mm"], n_vertices=scene.mesh.n_vertices,
                           seconds=time.perf_counter() - t0)
         print(f"{label}: MAE {m['mae_mm']:.3f} mm, MAX {m['max_mm']:.2f} mm", flush=True)

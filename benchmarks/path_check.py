@@ -15,20 +15,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 from pathlib import Path
 
 import numpy as np
 
-from flexmold_jax.design.icp import icp_pose
-from flexmold_jax.design.metrics import table1_metrics
 from flexmold_jax.design.checkpoint import load_checkpoint
 from flexmold_jax.design.pipeline import initial_design
 from flexmold_jax.design.pressure import Target
 from flexmold_jax.design.search import with_curves
 from flexmold_jax.experiment import load_design_config
-from flexmold_jax.machine import deflate
 from flexmold_jax.output import write_json
+from deflation import reverify
 
 
 def main():
@@ -47,17 +44,12 @@ def main():
     curves = [saved[f"best_curve_{i}"] for i in range(saved["meta"]["n_curves"])]
     scene = with_curves(scene0, curves)
     target = Target.from_panel(panel, np.asarray(best["R"]), np.asarray(best["t"]), samples=cfg.design.target_samples)
-    bbox = np.ptp(target.points, axis=0)
     out, states = dict(config=str(args.config), checkpoint=str(args.checkpoint), round=best["round"],
                        p_star_pa=best["p"], recorded_verification_mae_mm=best["metrics"]["verification"]["mae_mm"],
                        runs={}), {}
     for name, spacing in (("path test", scene.schedule.path_spacing), ("end points only", None)):
         sc = dataclasses.replace(scene, schedule=dataclasses.replace(scene.schedule, path_spacing=spacing))
-        t = time.perf_counter()
-        ver = deflate(sc, p=best["p"])
-        seconds = time.perf_counter() - t
-        res = icp_pose(ver.x, sc.mesh.F, target.points, target.R, target.t, target.weights, dofs=cfg.design.ablation.icp_dofs)
-        m = table1_metrics(ver.x, sc.mesh.F, target.with_pose(res.R, res.t).posed, bbox=bbox)
+        ver, m, seconds = reverify(sc, best["p"], target, target.R, target.t, cfg.design.ablation.icp_dofs)
         states[name] = ver.x
         out["runs"][name] = dict(path_spacing_m=spacing, seconds=seconds, load_steps=len(ver.steps),
                                  contacts_per_board=[int(np.sum(ver.contact_curve == i)) for i in range(len(curves))],

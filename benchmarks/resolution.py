@@ -229,38 +229,23 @@ def main():
     finest = centre[e[-1]] if len(e) else base  # the finest run: the strips' continuum at the finest centre
     nodes_fin, h_fin = strip_nodes + (finest["nodes"] - base["nodes"]), strip_h + (finest["h"] - base["h"])
 
-    def finest_fields(r):
+    def row(r, **head):
+        """One run's record: ``head`` (what defines it), its counts, its panel-mean height and distances."""
+        dn, dN, dh, dH = distance(r, nodes_inf, h_inf)
         fn, _, fh, _ = distance(r, nodes_fin, h_fin)
-        return dict(to_finest_nodes_mean_mm=fn, to_finest_surface_mean_mm=fh)
+        return dict(**head, n_vertices=int(r["n_vertices"]), time_s=float(r["time"]), steps=int(r["steps"]),
+                    contacts=int(r["contacts"]), penetration_limit_m=float(r["penetration_limit"]),
+                    panel_mean_height_mm=float(r["nodes"][..., 1].mean() * 1e3), to_continuum_nodes_mean_mm=dn,
+                    to_continuum_nodes_max_mm=dN, to_continuum_surface_mean_mm=dh, to_continuum_surface_max_mm=dH,
+                    to_finest_nodes_mean_mm=fn, to_finest_surface_mean_mm=fh)
 
-    rows = []
-    for i, x in enumerate(a):
-        for k in range(P):
-            r = strips[x, k]
-            dn, dN, dh, dH = distance(r, nodes_inf, h_inf)
-            rows.append(dict(sequence="strips", across_m=float(x), edge_m=default.edge, phase=k / P,
-                             n_vertices=int(r["n_vertices"]), time_s=float(r["time"]), steps=int(r["steps"]),
-                             contacts=int(r["contacts"]), penetration_limit_m=float(r["penetration_limit"]),
-                             panel_mean_height_mm=float(mean_y[i, k] * 1e3), to_continuum_nodes_mean_mm=dn,
-                             to_continuum_nodes_max_mm=dN, to_continuum_surface_mean_mm=dh, to_continuum_surface_max_mm=dH,
-                             **finest_fields(r)))
-    for x in e:
-        r = centre[x]
-        dn, dN, dh, dH = distance(r, nodes_inf, h_inf)
-        rows.append(dict(sequence="centre", across_m=default.band_edge, edge_m=float(x), phase=0.0,
-                         n_vertices=int(r["n_vertices"]), time_s=float(r["time"]), steps=int(r["steps"]),
-                         contacts=int(r["contacts"]), penetration_limit_m=float(r["penetration_limit"]),
-                         panel_mean_height_mm=float(r["nodes"][..., 1].mean() * 1e3), to_continuum_nodes_mean_mm=dn,
-                         to_continuum_nodes_max_mm=dN, to_continuum_surface_mean_mm=dh, to_continuum_surface_max_mm=dH,
-                         **finest_fields(r)))
+    rows = [row(strips[x, k], sequence="strips", across_m=float(x), edge_m=default.edge, phase=k / P)
+            for x in a for k in range(P)]
+    rows += [row(centre[x], sequence="centre", across_m=default.band_edge, edge_m=float(x), phase=0.0) for x in e]
     for spec, r in checks:
-        dn, dN, dh, dH = distance(r, nodes_inf, h_inf)
-        rows.append(dict(sequence="also", changed=spec, phase=0.0, n_vertices=int(r["n_vertices"]), time_s=float(r["time"]),
-                         steps=int(r["steps"]), contacts=int(r["contacts"]),
-                         panel_mean_height_mm=float(r["nodes"][..., 1].mean() * 1e3), to_continuum_nodes_mean_mm=dn,
-                         to_continuum_nodes_max_mm=dN, to_continuum_surface_mean_mm=dh, to_continuum_surface_max_mm=dH,
-                         **finest_fields(r), to_default_nodes_mean_mm=distance(base, r["nodes"], r["h"])[0],
-                         to_default_surface_mean_mm=distance(base, r["nodes"], r["h"])[2]))
+        dd = distance(base, r["nodes"], r["h"])
+        rows.append(dict(row(r, sequence="also", changed=spec, phase=0.0), to_default_nodes_mean_mm=dd[0],
+                         to_default_surface_mean_mm=dd[2]))
     levels = [dict(across_m=float(x), n_vertices=int(strips[x, 0]["n_vertices"]),
                    mean_time_s=float(np.mean([strips[x, k]["time"] for k in range(P)])),
                    phase_mean_height_mm=float(level[i] * 1e3), phase_spread_mm=float(spread[i] * 1e3),
