@@ -10,9 +10,10 @@ by a known pose; the design starts from boards lifted or lowered by up to 0.8 mm
 pressure held. Gauss-Newton, 6 steps per round, "rigid" contact motion, no carried factors
 (``plain_options`` of ``design_ablation.py``). Variants: no trust radius (2 rounds) and trust
 radii of 0.5, 1 and 2 mm over 4 or 8 rounds. Each round ends with a
-re-simulation from scratch; a round that verifies worse than the best so far is discarded
-and the next restarts from the best with half the discarded round's largest node move as its
-radius (``DesignOptions.trust_radius``).
+re-simulation from scratch; the radius is held fixed (``ablation.trust_update = "fixed"``): a
+round that verifies worse than the best so far is discarded and the next restarts from the best
+with half the discarded round's largest node move as its radius. The design's default ratio test
+(``DesignOptions.trust_radius``) chooses between these radii round by round.
 Every variant runs all its rounds (``max_restarts = None``): the study shows what restarts
 below the noise floor give.
 
@@ -42,7 +43,8 @@ from flexmold_jax.output import write_json
 from design_ablation import plain_options, reachable_problem
 
 ROOT = Path(__file__).resolve().parents[1]
-GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4, ablation=dict(optimizer="gauss-newton"))
+GN = dict(max_steps=6, optimize_pressure=False, icp=False, rel_tol=1e-4,
+          ablation=dict(optimizer="gauss-newton", trust_update="fixed"))
 VARIANTS = {
     "none, 2 rounds": dict(rounds=2),
     "1 mm, 4 rounds": dict(rounds=4, trust_radius=1e-3),

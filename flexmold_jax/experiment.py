@@ -14,8 +14,9 @@ A *design* config names one target panel, the machine and the design options::
     [machine.material]      # E, nu, h, rho;  also [machine.schedule], [machine.contact]
 
     [design]                # DesignOptions fields; left out: the recommended settings
-    rounds = 2
+    rounds = 5
     [design.weingarten]     # WeingartenOptions fields
+    [design.search]         # MachineSearchOptions fields (the machine search between rounds)
     [design.ablation]       # Ablations fields (variants kept for ablations)
 
     [out]
@@ -329,18 +330,23 @@ def summarize_design(design, label: str, seconds: float | None = None) -> dict:
 
 
 def design_overrides(items, design) -> dict:
-    """``["key=value", ...]`` -> {field: value} for the DesignOptions ``design`` (values parsed as TOML)."""
+    """``["key=value", ...]`` -> {field: value} for the DesignOptions ``design`` (values parsed as TOML;
+    an inline table such as ``search={steps=4}`` changes those fields of a nested options table)."""
     names = {f.name for f in dataclasses.fields(design)}
     out = {}
     for item in items:
         key, sep, text = item.partition("=")
-        if not sep or key.strip() not in names:
+        key = key.strip()
+        if not sep or key not in names:
             raise ValueError(f"--design {item!r}: expected KEY=VALUE with KEY one of {sorted(names)}")
         try:
             value = tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError:
             value = text  # a bare word: a string
-        out[key.strip()] = tuple(value) if isinstance(value, list) else value
+        current = getattr(design, key)
+        if isinstance(value, dict) and dataclasses.is_dataclass(current):
+            value = from_dict(type(current), {**_config_record(current), **value}, f"--design {key}")
+        out[key] = tuple(value) if isinstance(value, list) else value
     return out
 
 

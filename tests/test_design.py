@@ -27,9 +27,10 @@ import numpy as np
 import pytest
 
 from flexmold_jax.design.icp import rotation_exp
-from flexmold_jax.design import rounds, search
+from flexmold_jax.design import search
 from flexmold_jax.design import Ablations, DesignOptions, Target, optimize_supports
 from flexmold_jax.design.checkpoint import load_checkpoint, restore
+from flexmold_jax.design.options import MachineSearchOptions
 from flexmold_jax.design.pressure import frozen_contact_pressure
 from flexmold_jax.design.step import FrozenContact, LoopState
 from flexmold_jax.machine import ContactConfig, MembraneConfig, Support, deflate, default_scene, square_supports
@@ -46,12 +47,6 @@ FACTORED = ContactConfig(reuse_factor=False, exact_pins=False, chord_contraction
 def gn(**kw) -> DesignOptions:
     """The GN options with ``kw`` changed."""
     return DesignOptions(**{**GN, **kw})
-
-
-def _stub_machine(monkeypatch, machine):
-    """Replace every run of the machine in the design (the start and the verifications) by ``machine``."""
-    monkeypatch.setattr(search, "deflate", machine)
-    monkeypatch.setattr(rounds, "deflate", machine)
 
 
 @pytest.fixture(scope="module")
@@ -135,12 +130,13 @@ def test_reachable_design_verifies_in_the_machine(trusted):
 
 
 def test_trust_radius_bounds_the_boards(reachable, trusted):
-    """Each round moves every centerline node at most the trust radius from where the round
-    started, so after 4 rounds no node is farther than 4 mm from the start's."""
+    """Each round moves every centerline node at most its trust radius from where the round
+    started, so no node ends farther from the start's than the rounds' radii added up."""
     _, start, _ = reachable
+    reach = sum(r["trust_radius_m"] for r in trusted.rounds[:trusted.chosen_round + 1])
     for c, s in zip(trusted.curves, start.supports):
         assert c.shape == s.array.shape  # curve mode: the nodes are the polyline's points
-        assert np.linalg.norm(c - s.array, axis=1).max() <= 4e-3 * (1 + 1e-9)
+        assert np.linalg.norm(c - s.array, axis=1).max() <= reach * (1 + 1e-9)
 
 
 @pytest.mark.xfail(strict=True, reason="the re-simulated membrane matches, but the boards drift 3-4 mm along the "
@@ -210,83 +206,103 @@ def test_resume_restores_the_best_round(reachable, trusted, trusted_checkpoint, 
     np.testing.assert_allclose(resumed.verification.x, trusted.verification.x, rtol=0, atol=1e-12)
 
 
-def test_max_restarts_ends_the_run(reachable, start_deflation, monkeypatch):
+def test_max_restarts_ends_the_run(reachable, start_deflation):
     """With a stub machine that always makes the same membrane, no round verifies better than
-    the first, so each later round is a restart; two in a row end the run. A restart's radius is
-    half the discarded round's largest node move (a 10 mm radius does not bind the first step,
-    so halving the radius alone would repeat the discarded round)."""
+    the first, so each later round is a restart; two in a row end the run. The ratio test sees
+    none of the predicted decrease verified: the kept first round keeps its radius, and each
+    restart's radius is a quarter of the discarded round's largest node move (a 10 mm radius does
+    not bind the first step, so shrinking the radius alone would repeat the discarded round)."""
     _, start, target = reachable
     same = start_deflation
-    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False, inflation=None: same)
-    opts = gn(rounds=6, trust_radius=1e-2, verify=True, max_steps=1)
-    design = optimize_supports(start, target, opts)
+    machine = lambda scene, p=None, progress=False, record=False, inflation=None: same
+    design = optimize_supports(start, target, gn(rounds=6, trust_radius=1e-2, verify=True, max_steps=1), machine=machine)
     verified = [r["verification"]["mae_mm"] for r in design.rounds]
     # (the ICP re-fit from each round's pose differs by ~1e-8 mm: not an improvement)
     assert len(verified) == 3 and np.ptp(verified) < 1e-6 and design.chosen_round == 0, verified
-    radius, moved = ([r[k] for r in design.rounds] for k in ("trust_radius_m", "moved_m"))
-    assert radius[:2] == [1e-2, 1e-2] and 0 < moved[1] < 0.9e-2, (radius, moved)  # not bound: measured 5.9 mm
-    assert radius[2] == pytest.approx(0.5 * moved[1], rel=1e-12) and 0 < moved[2] <= radius[2] * (1 + 1e-12)
+    radius, moved, ratio = ([r[k] for r in design.rounds] for k in ("trust_radius_m", "moved_m", "ratio"))
+    assert radius[0] == 1e-2 and 0 < moved[0] < 0.9e-2, (radius, moved)  # not bound: measured 5.9 mm
+    assert abs(ratio[0]) < 1e-6 and radius[1] == 1e-2, (ratio, radius)  # the machine did not move
+    assert radius[2] == pytest.approx(0.25 * moved[1], rel=1e-12) and 0 < moved[2] <= radius[2] * (1 + 1e-12)
 
 
-def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, start_deflation, monkeypatch):
+def test_machine_search_runs_between_rounds_on_the_injected_machine(reachable, start_deflation):
+    """With ``search.steps`` the rounds call the machine search between them, on the machine passed
+    as ``machine=``: a stub that always makes the same membrane gives a zero Jacobian, so the search
+    costs its 2 b = 8 difference deflations, takes no step, and the next round starts where it was."""
+    _, start, target = reachable
+    calls = []
+
+    def machine(scene, p=None, progress=False, record=False, inflation=None):
+        calls.append(p)
+        return start_deflation
+
+    opts = gn(rounds=2, trust_radius=1e-2, verify=True, max_steps=1, search=MachineSearchOptions(steps=2, workers=1))
+    design = optimize_supports(start, target, opts, machine=machine)
+    searched = design.rounds[0]["machine_search"]
+    assert searched["deflations"] == 8 and searched["status"] == "converged" and searched["steps"] == []
+    assert "machine_search" not in design.rounds[1]  # not after the last round
+    assert len(calls) == 1 + 2 + 8  # the start, two verifications, the search's differences
+
+
+def test_round_tol_stops_when_a_round_gains_too_little(made, reachable, start_deflation):
     """A stub machine whose membranes approach the target by 50, 60 and then 1 percent: with
     round_tol = 0.05 the third round's small gain ends the run (of 6 rounds)."""
     _, truth = made
     _, start, target = reachable
     off = start_deflation
     shares = iter([1.0, 0.5, 0.2, 0.198, 0.19, 0.18, 0.17])  # the start's deflation, then one per round
-    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False, inflation=None: dataclasses.replace(
-        off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
+    machine = lambda sc, p=None, progress=False, record=False, inflation=None: dataclasses.replace(
+        off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x)))
     opts = gn(rounds=6, trust_radius=1e-3, verify=True, round_tol=0.05, max_steps=1)
-    verified = [r["verification"]["mae_mm"] for r in optimize_supports(start, target, opts).rounds]
+    verified = [r["verification"]["mae_mm"] for r in optimize_supports(start, target, opts, machine=machine).rounds]
     gains = -np.diff(verified) / verified[:-1]
     assert len(verified) == 3 and gains[0] > 0.05 and 0 < gains[1] < 0.05, verified
 
 
-def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, start_deflation, monkeypatch):
+def test_final_trust_radius_bounds_the_last_rounds_moves(made, reachable, start_deflation):
     """A stub machine whose membranes approach the target round by round: the rounds before the
-    last keep the 10 mm radius, the last one is held to final_trust_radius (0.2 mm) and moves no
+    last keep a radius above 0.2 mm (10 mm, then what the ratio test gives), the last one is held to final_trust_radius (0.2 mm) and moves no
     node farther than that, while the unbounded rounds move them by millimetres."""
     _, truth = made
     _, start, target = reachable
     off = start_deflation
     shares = iter([1.0, 0.5, 0.3, 0.2])  # the start's deflation, then one per round
-    _stub_machine(monkeypatch, lambda sc, p=None, progress=False, record=False, inflation=None: dataclasses.replace(
-        off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x))))
+    machine = lambda sc, p=None, progress=False, record=False, inflation=None: dataclasses.replace(
+        off, solution=dataclasses.replace(off.solution, x=truth.x + next(shares) * (off.x - truth.x)))
     opts = gn(rounds=3, trust_radius=1e-2, final_trust_radius=2e-4, verify=True, max_steps=1)
-    rounds = optimize_supports(start, target, opts).rounds
+    rounds = optimize_supports(start, target, opts, machine=machine).rounds
     radius, moved = ([r[k] for r in rounds] for k in ("trust_radius_m", "moved_m"))
-    assert radius == [1e-2, 1e-2, 2e-4], radius
+    assert radius[0] == 1e-2 and radius[1] > 2e-4 and radius[2] == 2e-4, radius
     assert min(moved[:2]) > 1e-3 and 0 < moved[2] <= 2e-4 * (1 + 1e-12), moved
 
 
 OPTAX = dict(smoothing=0.0, max_steps=4, rel_tol=0.0)
 
 
-def _optax_run(reachable, start_deflation, monkeypatch, optimizer="lbfgs", learning_rate=2e-4, **kw):
+def _optax_run(reachable, start_deflation, optimizer="lbfgs", learning_rate=2e-4, **kw):
     """One round of an optax ablation on the start's own deflation (the only machine run)."""
     _, start, target = reachable
     ablation = Ablations(optimizer=optimizer, learning_rate=learning_rate, parametrization="vertex",
                          contact_motion="rigid")
-    _stub_machine(monkeypatch, lambda scene, p=None, progress=False, record=False, inflation=None: start_deflation)
-    return optimize_supports(start, target, gn(verify=False, ablation=ablation, **dict(OPTAX, **kw)))
+    machine = lambda scene, p=None, progress=False, record=False, inflation=None: start_deflation
+    return optimize_supports(start, target, gn(verify=False, ablation=ablation, **dict(OPTAX, **kw)), machine=machine)
 
 
-def test_lbfgs_ablation_descends_on_the_raw_gradient(reachable, start_deflation, monkeypatch):
+def test_lbfgs_ablation_descends_on_the_raw_gradient(reachable, start_deflation):
     """optax L-BFGS on the raw vertex gradient (no smoothing): every one of its 4 steps lowers D,
     and the model comes closer to the target (measured 0.96 -> 0.17 mm). A wrong sign or
     pull-back of the gradient leaves no descent step, and the round ends early."""
-    design = _optax_run(reachable, start_deflation, monkeypatch)
+    design = _optax_run(reachable, start_deflation)
     D = [h["D"] for h in design.history]
     assert len(D) == 5 and np.all(np.diff(D) < 0), D
     assert design.metrics["optimized"]["mae_mm"] < 0.5 * design.metrics["initial"]["mae_mm"]
 
 
-def test_adam_ablation_first_step_is_the_learning_rate_per_dof(reachable, start_deflation, monkeypatch):
+def test_adam_ablation_first_step_is_the_learning_rate_per_dof(reachable, start_deflation):
     """Adam's first update is -lr g / (|g| + eps) per component (bias-corrected moments of one
     gradient), so its largest component is the learning rate, to eps / |g|."""
     lr = 5e-5
-    design = _optax_run(reachable, start_deflation, monkeypatch, optimizer="adam", learning_rate=lr, max_steps=1)
+    design = _optax_run(reachable, start_deflation, optimizer="adam", learning_rate=lr, max_steps=1)
     step = design.history[1]
     assert step["halvings"] == 0 and 0.999 * lr < step["eta"] <= lr, step["eta"]
 
@@ -438,7 +454,10 @@ def test_trust_radius_bounds_every_node_and_keeps_small_steps():
                                         (dict(trust_radius=None, final_trust_radius=1e-3), "final_trust_radius"),
                                         (dict(trust_radius=2e-3, rounds=1, final_trust_radius=1e-3), "rounds >= 2"),
                                         (dict(trust_radius=2e-3, final_trust_radius=-1e-3), "final_trust_radius"),
-                                        (dict(ablation="gauss-newton"), "Ablations")])
+                                        (dict(ablation="gauss-newton"), "Ablations"),
+                                        (dict(objective_power=1.5), "objective_power"),
+                                        (dict(objective_power=True), "objective_power"),
+                                        (dict(search=dict(steps=2)), "MachineSearchOptions")])
 def test_design_options_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         DesignOptions(**bad)
@@ -448,7 +467,8 @@ def test_design_options_reject_bad_values(bad, match):
                                         (dict(optimizer="sgd"), "optimizer"),
                                         (dict(contact_motion="sliding"), "contact_motion"),
                                         (dict(contact_motion="history", parametrization="vertex"), "history"),
-                                        (dict(icp_dofs="two"), "icp_dofs")])
+                                        (dict(icp_dofs="two"), "icp_dofs"),
+                                        (dict(trust_update="grow"), "trust_update")])
 def test_ablations_reject_bad_values(bad, match):
     with pytest.raises(ValueError, match=match):
         Ablations(**bad)

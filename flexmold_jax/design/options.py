@@ -18,7 +18,7 @@ import numpy as np
 
 from .weingarten import WeingartenOptions
 
-__all__ = ["DesignOptions", "Ablations", "OPTIMIZERS", "CONTACT_MOTIONS", "FOLLOW_MODELS"]
+__all__ = ["DesignOptions", "Ablations", "MachineSearchOptions", "OPTIMIZERS", "CONTACT_MOTIONS", "FOLLOW_MODELS"]
 
 OPTIMIZERS = ("gradient", "gauss-newton", "lbfgs", "adam")
 FOLLOW_MODELS = ("rigid", "normal", "hybrid")  # the guesses of parametrization.contact_follow
@@ -61,6 +61,9 @@ class Ablations:
         icp_dofs: "paper" (recommended, 3 DOF: two tilts and the lift) or "full" (6 DOF).
         pressure_pose: "refit" (recommended: each D(p) of the p* search re-fits the pose)
             or "fixed" (the pose held, as in the paper's Eq. 11).
+        trust_update: "ratio" (recommended: the trust radius follows the ratio test, see
+            ``DesignOptions.trust_radius``) or "fixed" (every kept round keeps the radius, a
+            discarded one halves it to half its largest node move).
     """
 
     optimizer: Literal["gradient", "gauss-newton", "lbfgs", "adam"] = "gradient"
@@ -70,6 +73,7 @@ class Ablations:
     contact_motion: Literal["hybrid", "rigid", "normal", "history"] = "hybrid"
     icp_dofs: Literal["paper", "full"] = "paper"
     pressure_pose: Literal["refit", "fixed"] = "refit"
+    trust_update: Literal["ratio", "fixed"] = "ratio"
 
     def __post_init__(self):
         _need(self.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}, found {self.optimizer!r}")
@@ -82,8 +86,44 @@ class Ablations:
         _need(self.contact_motion != "history" or self.parametrization == "curve",
               'contact_motion = "history" needs parametrization = "curve" (it differentiates in the centerline nodes)')
         _need(self.icp_dofs in ("paper", "full"), f"icp_dofs must be 'paper' or 'full', found {self.icp_dofs!r}")
+        _need(self.trust_update in ("ratio", "fixed"),
+              f"trust_update must be 'ratio' or 'fixed', found {self.trust_update!r}")
         _need(self.pressure_pose in ("refit", "fixed"),
               f"pressure_pose must be 'refit' or 'fixed', found {self.pressure_pose!r}")
+
+
+@dataclass(frozen=True)
+class MachineSearchOptions:
+    """The machine search between design rounds (:mod:`~flexmold_jax.design.machine_search`).
+
+    After every round but the last, Gauss-Newton on the machine itself along each board's
+    plan offset and turn (the moves the frozen-contact model mispredicts): a Jacobian by
+    forward differences of whole deflations, then Levenberg-Marquardt steps with Broyden
+    updates in a trust region managed by its ratio test. The next round starts from the
+    best design it found.
+
+    Attributes:
+        steps: Levenberg-Marquardt steps at most, one deflation each (0: no search).
+        fd_step: forward-difference step of each coefficient, m.
+        radius: the first trust radius (largest board-end move of a step), m.
+        tol: end when a step lowers D by less than this share.
+        workers: deflations run side by side (the Jacobian's 2 b columns).
+    """
+
+    steps: int = 0
+    fd_step: float = 1e-3
+    radius: float = 2e-3
+    tol: float = 1e-3
+    workers: int = 2
+
+    def __post_init__(self):
+        _need(type(self.steps) is int and self.steps >= 0, f"search.steps must be an integer >= 0, found {self.steps!r}")
+        for name in ("fd_step", "radius"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < 0.05,
+                  f"search.{name} must be a length in (0, 0.05) m, found {v!r}")
+        _need(isinstance(self.tol, (int, float)) and 0 <= self.tol < 1, f"search.tol must be in [0, 1), found {self.tol!r}")
+        _need(type(self.workers) is int and self.workers >= 1, f"search.workers must be an integer >= 1, found {self.workers!r}")
 
 
 @dataclass(frozen=True)
@@ -95,14 +135,18 @@ class DesignOptions:
     Attributes:
         rounds: design rounds. Each round runs local-global steps on the frozen-contact
             model, extracts the curves and re-simulates the machine from scratch (the
-            verification); the next round starts from that machine state. Two, because each
-            round costs a deflation (about 35 s on the default mesh) and the third to fifth
-            gained 0.001-0.016 mm on TP1, TP3 and TP4 (docs/design.md, "round by round").
+            verification); the next round starts from that machine state. Five: each round
+            costs a deflation (10-15 s on the default mesh), and rounds three to five bring
+            the four reachable targets from 0.019-0.032 mm MAE to 0.016-0.022 mm and their
+            largest error from 0.20-0.83 mm to 0.13-0.46 mm (docs/design.md, "Targets the
+            machine made").
         max_steps: local-global steps per round at most.
-        trust_radius: how far, m, a centerline node may move in one round (None or 0: no
-            limit). A round whose verification is no better than the best so far is
-            discarded; the next restarts from the best round with the radius set to half
-            the discarded round's largest node move (the machine as the truth).
+        trust_radius: how far, m, a centerline node may move in the first round (None or 0:
+            no limit). Later rounds' radii follow the ratio test of the machine's verified
+            decrease of D against the model's prediction: a round that verifies no better than
+            the best so far is discarded and the next restarts from the best round with a
+            quarter of the discarded round's largest node move; a kept round whose ratio is
+            above 3/4 and whose move reached the radius doubles it (the machine as the truth).
         final_trust_radius: the last round's radius when smaller, m (None: no change).
         max_restarts: stop after this many discarded rounds in a row (None or 0: never).
         round_tol: stop when a round gains less than this share of the best MAE (None: never).
@@ -110,6 +154,10 @@ class DesignOptions:
         rel_tol: end a round when a step lowers D by less than this share.
         step_length: the first step moves the design vertices by at most this, m.
         max_halvings: backtracking halvings of a step before the round ends.
+        objective_power: the exponent q of the objective sum_i w_i |e_i|^q that the rounds
+            lower (2: Eq. 13's least squares). A larger q weighs the largest errors, which sit
+            at the panel's edges and corners, more; each round's start reweights Eq. 13 from
+            the machine state it starts from (one iteratively reweighted least-squares step).
         smoothing: smoothing length of Eq. 16 in mean edge lengths (lambda_s = ell^2 with
             the metric graph Laplacian); 0: none.
         curve_directions: the directions a centerline node may move: "plane" (both
@@ -137,11 +185,12 @@ class DesignOptions:
         verify: re-simulate from scratch with the extracted curves.
         curve_samples: points per initial support polyline.
         weingarten: options of the Weingarten fit and of the initial supports.
+        search: the machine search between rounds (:class:`MachineSearchOptions`).
         ablation: variants kept for ablations (:class:`Ablations`).
         progress: tqdm bars.
     """
 
-    rounds: int = 2
+    rounds: int = 5
     max_steps: int = 15
     trust_radius: float | None = 0.001
     final_trust_radius: float | None = None
@@ -151,6 +200,7 @@ class DesignOptions:
     rel_tol: float = 1e-3
     step_length: float = 1e-3
     max_halvings: int = 6
+    objective_power: float = 2.0
     smoothing: float = 3.0
     curve_directions: Literal["plane", "normal", "in_plane"] = "plane"
     h0: Literal["search", "eq7"] | float = "search"
@@ -168,11 +218,14 @@ class DesignOptions:
     verify: bool = True
     curve_samples: int = 33
     weingarten: WeingartenOptions = field(default_factory=WeingartenOptions)
+    search: MachineSearchOptions = field(default_factory=MachineSearchOptions)
     ablation: Ablations = field(default_factory=Ablations)
     progress: bool = False
 
     def __post_init__(self):
         _need(isinstance(self.ablation, Ablations), f"ablation must be an Ablations, found {type(self.ablation).__name__}")
+        _need(isinstance(self.search, MachineSearchOptions),
+              f"search must be a MachineSearchOptions, found {type(self.search).__name__}")
         _need(isinstance(self.weingarten, WeingartenOptions),
               f"weingarten must be a WeingartenOptions, found {type(self.weingarten).__name__}")
         set_ = lambda name, v: object.__setattr__(self, name, v)
@@ -196,6 +249,9 @@ class DesignOptions:
                                          and 0 <= self.round_tol < 1),
               f"round_tol must be None or a share in [0, 1), found {self.round_tol!r}")
         _need(self.smoothing >= 0, f"smoothing must be >= 0, found {self.smoothing}")
+        _need(isinstance(self.objective_power, (int, float)) and not isinstance(self.objective_power, bool)
+              and 2 <= self.objective_power <= 16,
+              f"objective_power must be a number in [2, 16], found {self.objective_power!r}")
         _need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
                                                 and np.isfinite(self.h0)),
               f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")

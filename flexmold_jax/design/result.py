@@ -68,7 +68,10 @@ class DesignResult:
             h0_eq7: what Eq. 7 gave, m (NaN without a Weingarten initialisation).
         rounds: per design round, its "optimized" and "verification" metrics; with a
             trust radius also "trust_radius_m" and "moved_m" (the largest node move), m;
-            "boards_outside_bands": the boards that left the mesh's fine bands (a warning too).
+            "boards_outside_bands": the boards that left the mesh's fine bands (a warning too);
+            "ratio": the verified decrease of D over the one the model predicted (the trust
+            radius's ratio test); "machine_search": the search that followed the round
+            (its status, deflations, D before and after, steps, the best design's metrics).
         verification_pose: (R, t) re-fitted by ICP to the re-simulated membrane, or None.
         chosen_round: the round returned (0-based; with ``keep_best`` the one that
             verified best, else the last).

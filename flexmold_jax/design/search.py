@@ -56,12 +56,14 @@ def pressure_search(model: FrozenContact, state, opts: DesignOptions):
     return frozen_contact_pressure(model, state, bounds=opts.p_bounds, tol=opts.p_tol, refit=refit)[0]
 
 
-def start_design(scene: MachineScene, target: Target, opts: DesignOptions, inflation=None):
+def start_design(scene: MachineScene, target: Target, opts: DesignOptions, inflation=None, machine=deflate):
     """Deflate at ``scene.pressure``, build the frozen-contact model on it, fit the pose and p*.
 
     ``inflation``: an earlier run's :class:`~flexmold_jax.machine.deflate.Inflation` of this
-    membrane, replayed (the same deflation as from scratch). Returns (deflation, model, state)."""
-    first = deflate(scene, p=scene.pressure, progress=opts.progress, inflation=inflation)
+    membrane, replayed (the same deflation as from scratch); ``machine``: the machine
+    (:func:`~flexmold_jax.machine.deflate` or a stand-in of its signature). Returns
+    (deflation, model, state)."""
+    first = machine(scene, p=scene.pressure, progress=opts.progress, inflation=inflation)
     model = FrozenContact(scene, first.x, first.pinned, first.contact_curve, opts, interior_seed(target),
                           opts.trust_radius)
     state = model.start(first.pressure, target)
@@ -78,12 +80,13 @@ def _lifted(scene: MachineScene, target: Target, dy: float):
     return with_curves(scene, [s.array + up for s in scene.supports]), target.with_pose(target.R, target.t + up)
 
 
-def height_search(scene: MachineScene, target: Target, opts: DesignOptions):
+def height_search(scene: MachineScene, target: Target, opts: DesignOptions, machine=deflate):
     """The boards' height for ``h0 = "search"`` (module docstring), from the supports of ``scene``.
 
     Returns (deflation, model, state, scene, records) of the height chosen; ``records`` as
     ``DesignResult.h0_search``. A failed deflation at the first height is raised; at a
-    later one it ends the search. Every height replays the first one's inflation.
+    later one it ends the search. Every height replays the first one's inflation. ``machine``: as
+    :func:`start_design`.
     """
     lo, hi = opts.p_bounds
     base = support_height(scene)
@@ -91,7 +94,7 @@ def height_search(scene: MachineScene, target: Target, opts: DesignOptions):
     while True:
         sc, tg = _lifted(scene, target, lift)
         try:
-            first, model, state = start_design(sc, tg, opts, inflation)
+            first, model, state = start_design(sc, tg, opts, inflation, machine)
             inflation = first.inflation
         except (ValueError, ArithmeticError, RuntimeError) as err:
             if best is None:

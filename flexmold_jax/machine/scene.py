@@ -34,7 +34,7 @@ from typing import Literal
 import numpy as np
 
 from ..material import Material
-from ..geometry.polyline import closest_on_polyline
+from ..geometry.polyline import closest_on_polyline, plan_crossings
 from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid, max_strip_aspect, strip_mesh
 
 __all__ = ["STRIP_ASPECT", "MAX_PENETRATION", "EDGE_DEPTH", "membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
@@ -486,17 +486,7 @@ def _check_no_crossings(curves):
     """Reject supports whose x-z projections cross (touching at a board's end is allowed)."""
     for a in range(len(curves)):
         for b in range(a + 1, len(curves)):
-            A, B = curves[a][:, [0, 2]], curves[b][:, [0, 2]]
-            p, r = A[:-1, None], (A[1:] - A[:-1])[:, None]
-            q, s = B[None, :-1], (B[1:] - B[:-1])[None]
-            den = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = ((q - p)[..., 0] * s[..., 1] - (q - p)[..., 1] * s[..., 0]) / den
-                u = ((q - p)[..., 0] * r[..., 1] - (q - p)[..., 1] * r[..., 0]) / den
-            meet = (np.abs(den) > 1e-14) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-            points = (p + np.where(meet, t, 0.0)[..., None] * r)[meet]
-            ends = np.stack([A[0], A[-1], B[0], B[-1]])
-            if points.size and np.any(np.linalg.norm(points[:, None] - ends[None], axis=2).min(1) > 1e-6):
+            if plan_crossings(curves[a], curves[b]):
                 raise ValueError(f"supports {a} and {b} cross each other (in the x-z plane)")
 
 
