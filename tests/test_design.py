@@ -115,8 +115,9 @@ def test_reachable_target_is_matched_by_the_frozen_model(frozen):
 
 def test_reachable_design_verifies_in_the_machine(trusted):
     # The re-simulation with the extracted boards must be close to the target and within 0.1 mm
-    # of the loop's own (frozen-contact) result: measured 0.051 mm verified, 0.066 mm optimised,
-    # after 4 rounds with a 1 mm trust radius. Without the trust radius (2 rounds) the boards
+    # of the loop's own (frozen-contact) result: measured 0.031 mm verified, 0.066 mm optimised,
+    # after 4 rounds whose radii the ratio test set to 1, 1, 1 and 2 mm (0.051 mm with the radius
+    # held at 1 mm, benchmarks/trust_region.py). Without the trust radius (2 rounds) the boards
     # drifted 4-9 mm along the near-null direction and the machine verified at 0.205 mm
     # (0.519 mm at the design's pose) against 0.003 mm optimised.
     ver, opt, fixed = (trusted.metrics[k]["mae_mm"] for k in ("verification", "optimized", "verification_fixed_pose"))
