@@ -93,17 +93,18 @@ def load_checkpoint(path) -> dict | None:
     return data
 
 
-def restore(saved: dict, scene, target: Target, opts: DesignOptions):
-    """(progress, model, state, snapshots, best) from a loaded checkpoint, on ``scene``'s machine."""
+def restore(saved: dict, scene, target: Target, opts: DesignOptions, machine=deflate):
+    """(progress, model, state, snapshots, best) from a loaded checkpoint, on ``scene``'s machine
+    (``machine``: what re-records the start's deflation for ``contact_motion = "history"``)."""
     meta = saved["meta"]
     sc = with_curves(scene, [saved[f"support_{i}"] for i in range(meta["n_curves"])])
     tangent = None
     if opts.ablation.contact_motion == "history":  # the event log is not saved: record the start's deflation again
-        start = deflate(sc, p=meta["start_p"], record=True)
+        start = machine(sc, p=meta["start_p"], record=True)
         if not np.array_equal(start.pinned, saved["start_pinned"]):
             warnings.warn("resume: the re-recorded deflation has another contact set than the checkpoint's start",
                           RuntimeWarning, stacklevel=3)
-        tangent = history_tangent(sc, start, opts)
+        tangent = history_tangent(sc, start, opts, machine)
     tg = target.with_pose(np.asarray(meta["R"]), np.asarray(meta["t"]))
     model = FrozenContact(sc, saved["start_x"], saved["start_pinned"], saved["start_curve"], opts, interior_seed(tg),
                           meta["radius"], tangent=tangent)

@@ -33,7 +33,7 @@ from ..machine.deflate import DeflationError, DeflationResult
 from ..machine.scene import MachineScene
 from .board_moves import PlanMoves, plan_moves
 from .icp import icp_pose
-from .objective import closest_points
+from .objective import closest_points, plane_distances
 from .pressure import Target
 from .search import with_curves
 
@@ -98,12 +98,8 @@ def machine_residual(deflation: DeflationResult, scene: MachineScene, target: Ta
     x, F = np.asarray(deflation.x), scene.mesh.F
     res = icp_pose(x, F, target.points, target.R, target.t, target.weights, dofs=icp_dofs)
     posed = target.with_pose(res.R, res.t)
-    corr = closest_points(x, F, posed.posed)
-    tri = x[F[np.asarray(corr.face)]]
-    xc = np.einsum("ij,ijk->ik", np.asarray(corr.bary), tri)
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return np.sqrt(posed.weights) * np.einsum("ij,ij->i", posed.posed - xc, n), posed
+    r = plane_distances(x, F, closest_points(x, F, posed.posed), posed.posed)
+    return np.sqrt(posed.weights) * np.asarray(r), posed
 
 
 def machine_search(machine, scene: MachineScene, deflation: DeflationResult, target: Target, p: float, *,

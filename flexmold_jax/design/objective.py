@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Correspondence", "MembraneIndex", "closest_points", "point_to_plane", "point_to_point",
+__all__ = ["Correspondence", "MembraneIndex", "closest_points", "plane_distances", "point_to_plane", "point_to_point",
            "closest_point_on_triangles"]
 
 
@@ -127,8 +127,18 @@ def _posed(points, R, t):
     return points @ jnp.asarray(R).T + jnp.asarray(t)
 
 
+def plane_distances(x, F, corr: Correspondence, points, R=None, t=None):
+    """Signed distances (k,) m of the posed target points to the planes of their corresponding
+    membrane faces, ``(R y_i + t - x_i) . n_i`` (arguments as :func:`point_to_plane`)."""
+    R = jnp.eye(3) if R is None else R
+    t = jnp.zeros(3) if t is None else t
+    xc, n = _closest_and_normal(x, F, corr)
+    return jnp.sum((_posed(points, R, t) - xc) * n, axis=1)
+
+
 def point_to_plane(x, F, corr: Correspondence, points, R=None, t=None, weights=None):
-    """Point-to-plane D (Eq. 13), m^2 (times the weights' unit).
+    """Point-to-plane D (Eq. 13), m^2 (times the weights' unit): sum_i w_i r_i^2 of
+    :func:`plane_distances` r.
 
     Args:
         x: (n, 3) or (3n,) membrane positions, m.
@@ -138,10 +148,7 @@ def point_to_plane(x, F, corr: Correspondence, points, R=None, t=None, weights=N
         R, t: pose, (3, 3) rotation and (3,) translation, m (default identity).
         weights: (k,) w_i (default 1).
     """
-    R = jnp.eye(3) if R is None else R
-    t = jnp.zeros(3) if t is None else t
-    xc, n = _closest_and_normal(x, F, corr)
-    r = jnp.sum((_posed(points, R, t) - xc) * n, axis=1)
+    r = plane_distances(x, F, corr, points, R, t)
     w = jnp.ones(r.shape[0]) if weights is None else weights
     return jnp.sum(w * r**2)
 

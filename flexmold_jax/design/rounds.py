@@ -88,7 +88,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         prog, model, state, snapshots, inflation = _begin(scene, target, opts, metric, machine)
         best = None
     else:
-        prog, model, state, snapshots, best = restore(saved, scene, target, opts)
+        prog, model, state, snapshots, best = restore(saved, scene, target, opts, machine)
     timings["forward"] = time.perf_counter() - t1
     # the checkpoint of a state of the current round (model and best: this function's current ones)
     save = (lambda st: save_checkpoint(checkpoint, prog, model, st, snapshots, best)) if checkpoint is not None \
@@ -175,7 +175,7 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
                 src = found
                 if found.mae < best.mae - 1e-6:
                     best = found
-        model, state = _next_round(src, opts, radius, prog, target.weights)
+        model, state = _next_round(src, opts, radius, prog, target.weights, machine)
         save(state)
     bar.close()
     timings["total"] = time.perf_counter() - t0
@@ -233,7 +233,7 @@ def _begin(scene: MachineScene, target: Target, opts: DesignOptions, metric, mac
     if opts.ablation.contact_motion == "history":  # the first round's model: a recorded deflation at p*
         first = machine(scene, p=state.p, progress=opts.progress, record=True)
         model = FrozenContact(scene, first.x, first.pinned, first.contact_curve, opts, interior_seed(state.target),
-                              opts.trust_radius, tangent=history_tangent(scene, first, opts))
+                              opts.trust_radius, tangent=history_tangent(scene, first, opts, machine))
         state = model.start(first.pressure, state.target)
         if opts.icp:
             state = model.icp(state)
@@ -311,16 +311,17 @@ def _reweighted(target: Target, x, F, weights, power: float) -> Target:
     return dataclasses.replace(target, weights=w * (np.sum(weights) / np.sum(w)))
 
 
-def _next_round(src: RoundOutcome, opts: DesignOptions, radius, prog: Progress, weights):
+def _next_round(src: RoundOutcome, opts: DesignOptions, radius, prog: Progress, weights, machine):
     """The model and state of the next round, from the verified machine state of ``src``
-    (``weights``: the target's least-squares weights, reweighted by ``objective_power``)."""
+    (``weights``: the target's least-squares weights, reweighted by ``objective_power``;
+    ``machine``: as :func:`optimize_supports`)."""
     ver = src.verification
     prog.round, prog.step, prog.opt_state, prog.radius, prog.stepped = prog.round + 1, 0, None, radius, False
     prog.start = (ver.x, ver.pinned, ver.contact_curve, src.p)
     tg = _reweighted(src.target.with_pose(*src.verification_pose), ver.x, src.scene.mesh.F, weights,
                      opts.objective_power)
     model = FrozenContact(src.scene, ver.x, ver.pinned, ver.contact_curve, opts, interior_seed(tg), radius,
-                          tangent=history_tangent(src.scene, ver, opts))
+                          tangent=history_tangent(src.scene, ver, opts, machine))
     state = model.start(src.p, tg)
     if opts.optimize_pressure and opts.pressure_each_round:
         state = pressure_search(model, state, opts)

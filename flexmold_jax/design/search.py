@@ -123,11 +123,12 @@ def chosen_lift(records) -> float:
     return next((r["lift_m"] for r in records if r["chosen"]), 0.0)
 
 
-def history_tangent(scene: MachineScene, deflation, opts: DesignOptions):
+def history_tangent(scene: MachineScene, deflation, opts: DesignOptions, machine=deflate):
     """The contact-history tangent of ``deflation`` for ``contact_motion = "history"`` (else None);
-    a deflation kept without its history (a checkpoint's best round) is recorded again."""
+    a deflation kept without its history (a checkpoint's best round) is recorded again on
+    ``machine`` (as :func:`start_design`)."""
     if opts.ablation.contact_motion != "history":
         return None
     if deflation.history is None:
-        deflation = deflate(scene, p=deflation.pressure, progress=opts.progress, record=True)
+        deflation = machine(scene, p=deflation.pressure, progress=opts.progress, record=True)
     return support_tangent(scene, deflation)

@@ -99,6 +99,12 @@ def _arc_share(P, seg: int, t: float) -> float:
     return float((arc[seg] + t * (arc[seg + 1] - arc[seg])) / arc[-1])
 
 
+def _near_end(P, seg: int, t: float, reach: float) -> bool:
+    """Whether parameter t of segment ``seg`` lies within ``reach`` (a share of the arc length) of an end of P."""
+    share = _arc_share(P, seg, t)
+    return min(share, 1.0 - share) <= reach
+
+
 def _cut(P, seg: int, t: float):
     """Polyline P (m, 3) cut at parameter t of segment ``seg``, keeping the longer side by arc length."""
     X = P[seg] + t * (P[seg + 1] - P[seg])
@@ -118,12 +124,11 @@ def trim_at_crossings(curves, tol: float = 1e-6, reach: float = 0.25) -> list:
     mid-span) are left for the scene to refuse. Boards that only touch at an end (within ``tol``,
     m) are left as they are; curves without crossings are returned unchanged."""
     out = [np.asarray(c, dtype=float) for c in curves]
-    near_end = lambda P, seg, t: min(_arc_share(P, seg, t), 1.0 - _arc_share(P, seg, t)) <= reach
     for a in range(len(out)):
         for b in range(a + 1, len(out)):
             for _ in range(4):  # each cut removes the crossing it was made at; a few suffice
                 hits = [h for h in plan_crossings(out[a], out[b], tol)
-                        if near_end(out[a], h[0], h[1]) and near_end(out[b], h[2], h[3])]
+                        if _near_end(out[a], h[0], h[1], reach) and _near_end(out[b], h[2], h[3], reach)]
                 if not hits:
                     break
                 i, t, j, u = hits[0]
