@@ -18,7 +18,7 @@ from .fitting import (
     thin_plate_gram,
     triangulate,
 )
-from .io import load_panel, read_curve, read_mesh, read_surface, write_curve, write_mesh, write_surface
+from .io import compas_panel, load_panel, read_curve, read_mesh, read_surface, write_curve, write_mesh, write_surface
 from .panels import Panel
 from .polyline import PolylinePoint, closest_on_polyline, closest_on_segments, segment_feet
 
@@ -47,6 +47,7 @@ __all__ = [
     "closest_on_segments",
     "segment_feet",
     "load_panel",
+    "compas_panel",
     "read_curve",
     "read_mesh",
     "read_surface",

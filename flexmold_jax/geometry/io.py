@@ -18,6 +18,9 @@ Formats (chosen by file suffix):
   Knot vectors must span [0, 1] (the package's parameter domain).
 * Rhino ``.3dm`` (optional, needs ``pip install rhino3dm``): non-rational
   NURBS surfaces and curves; coordinates are written as they are (y up).
+* COMPAS (optional, needs ``pip install compas``): a panel from a COMPAS ``Mesh``
+  (:func:`compas_panel`) or from a ``.json`` file that ``compas.json_dump`` wrote
+  (one holding a ``dtype`` key), fitted as a mesh file's vertices are.
 """
 from __future__ import annotations
 
@@ -47,6 +50,9 @@ __all__ = [
     "write_curve",
     "read_curve",
     "load_panel",
+    "compas_panel",
+    "panel_from_points",
+    "from_rhino",
 ]
 
 MESH_FORMATS = {".obj": "obj", ".ply": "ply", ".stl": "stl", ".vtu": "vtu", ".vtk": "vtk"}
@@ -54,10 +60,24 @@ _CONTROL = (".json", ".npz", ".3dm")
 _POINT_DATA = {"vtu", "vtk", "ply"}
 
 
+def _umask() -> int:
+    """The process's file-mode creation mask (from /proc where it says so, without changing it)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 class atomic_path:
     """Context manager yielding a temporary path in the folder of ``path`` that replaces ``path``
     (``os.replace``) when the block succeeds and is deleted when it raises, so a crash never
-    leaves a half-written file. Creates the folder."""
+    leaves a half-written file. Creates the folder. The file gets the mode a plain ``open``
+    would give it (0666 less the umask: 0644 under the usual 022), not the temporary file's 0600."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -71,6 +91,7 @@ class atomic_path:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
+            os.chmod(self.tmp, 0o666 & ~_umask())
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)
@@ -224,17 +245,30 @@ def _read_3dm(path, kind):
         g = o.Geometry
         if isinstance(g, r.Brep) and kind is BSplineSurface:
             g = g.Faces[0].ToNurbsSurface()
-        if isinstance(g, (r.NurbsSurface, r.NurbsCurve)) and g.IsRational:
-            raise ValueError(f"{path}: rational NURBS are not supported, expected a non-rational B-spline")
-        if kind is BSplineSurface and isinstance(g, r.NurbsSurface):
-            nu, nv = g.Points.CountU, g.Points.CountV
-            cp = np.array([[[g.Points[i, j].X, g.Points[i, j].Y, g.Points[i, j].Z] for j in range(nv)] for i in range(nu)])
-            knots = [np.asarray(list(k), float) for k in (g.KnotsU, g.KnotsV)]
-            return _normalised(cp, (g.OrderU - 1, g.OrderV - 1), knots)
-        if kind is BSplineCurve and isinstance(g, r.NurbsCurve):
-            cp = np.array([[g.Points[i].X, g.Points[i].Y, g.Points[i].Z] for i in range(len(g.Points))])
-            return _normalised(cp, g.Order - 1, [np.asarray(list(g.Knots), float)])
+        if (kind is BSplineSurface and isinstance(g, r.NurbsSurface)) or (kind is BSplineCurve and isinstance(g, r.NurbsCurve)):
+            try:
+                return from_rhino(g)
+            except ValueError as err:
+                raise ValueError(f"{path}: {err}") from None
     raise ValueError(f"{path}: no NURBS {'surface' if kind is BSplineSurface else 'curve'} found")
+
+
+def from_rhino(geometry) -> BSplineSurface | BSplineCurve:
+    """The package's B-spline of a non-rational rhino3dm ``NurbsSurface`` / ``NurbsCurve`` (coordinates as
+    they are; the parameter domain mapped to [0, 1]). ValueError for a rational or any other geometry."""
+    r = _rhino()
+    g = geometry
+    if not isinstance(g, (r.NurbsSurface, r.NurbsCurve)):
+        raise ValueError(f"expected a NURBS surface or curve, found {type(g).__name__}")
+    if g.IsRational:
+        raise ValueError("rational NURBS are not supported, expected a non-rational B-spline")
+    if isinstance(g, r.NurbsSurface):
+        nu, nv = g.Points.CountU, g.Points.CountV
+        cp = np.array([[[g.Points[i, j].X, g.Points[i, j].Y, g.Points[i, j].Z] for j in range(nv)] for i in range(nu)])
+        knots = [np.asarray(list(k), float) for k in (g.KnotsU, g.KnotsV)]
+        return _normalised(cp, (g.OrderU - 1, g.OrderV - 1), knots)
+    cp = np.array([[g.Points[i].X, g.Points[i].Y, g.Points[i].Z] for i in range(len(g.Points))])
+    return _normalised(cp, g.Order - 1, [np.asarray(list(g.Knots), float)])
 
 
 def _normalised(cp, degree, rhino_knots):
@@ -331,22 +365,92 @@ def read_curve(path, **fit_options) -> BSplineCurve:
 
 
 def load_panel(path, name: str | None = None, *, n_ctrl=(8, 8), degree=(4, 4), fairness: float = 1e-6) -> Panel:
-    """Load a target panel (y up, metres) from a control-point or mesh file.
+    """Load a target panel (y up, metres) from a control-point or mesh file, or a COMPAS JSON Mesh.
 
-    Control-point files give the surface exactly. For a mesh, a B-spline is
+    Control-point files give the surface exactly. For a mesh (or a COMPAS Mesh), a B-spline is
     fitted to its vertices with `fit_surface` (normal towards +y, u along the
     footprint side closest to +x); the fit's RMS and maximum closest-point
     distances (m) are stored in ``panel.fit_rms`` and ``panel.fit_max``.
     """
     name = name or Path(path).stem
+    if _is_compas_json(path):
+        compas = _compas()
+        try:
+            obj = compas.json_load(str(path))
+        except Exception as err:  # COMPAS raises its own errors for an unknown dtype or bad data
+            raise ValueError(f"{path}: could not read as COMPAS JSON ({type(err).__name__}: {err})") from None
+        return compas_panel(obj, name, n_ctrl=n_ctrl, degree=degree, fairness=fairness, source=Path(path).name)
     if Path(path).suffix.lower() in _CONTROL:
         return Panel(name, read_surface(path), description=f"loaded from {Path(path).name}")
-    points, _, _ = read_mesh(path)
+    points, triangles, _ = read_mesh(path)
+    _check_sheet(points, triangles, path)
+    return panel_from_points(points, name, Path(path).name, n_ctrl, degree, fairness)
+
+
+def _check_sheet(points, triangles, source):
+    """Refuse a panel mesh that is not one sheet with an area: all its triangles of zero area, or edges
+    that more than two triangles share (a fin, a doubled sheet)."""
+    P = points[triangles]
+    area = 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+    if not np.any(area > 1e-12 * float(np.ptp(points, axis=0).max()) ** 2):
+        raise ValueError(f"{source}: all {len(triangles)} triangles have zero area: the mesh has no surface")
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    shared = int(np.sum(np.unique(edges, axis=0, return_counts=True)[1] > 2))
+    if shared:
+        raise ValueError(f"{source}: {shared} edge(s) are shared by more than two triangles (a fin or a doubled "
+                         "sheet); a panel must be a single sheet")
+
+
+def compas_panel(mesh, name: str | None = None, *, n_ctrl=(8, 8), degree=(4, 4), fairness: float = 1e-6,
+                 source: str = "a COMPAS Mesh") -> Panel:
+    """A target panel from a COMPAS ``Mesh`` (y up, metres): its vertices fitted as :func:`load_panel`
+    fits a mesh file's, so the same points give the same panel as a PLY of them.
+
+    Args:
+        mesh: a ``compas.datastructures.Mesh`` (or anything with ``to_vertices_and_faces()``).
+        name: the panel's name (default: the mesh's ``name``).
+    Raises:
+        ValueError for anything else, or a mesh without a 2-D spread of points.
+    """
+    if not hasattr(mesh, "to_vertices_and_faces"):
+        raise ValueError(f"{source}: expected a COMPAS Mesh, found {type(mesh).__name__}")
+    vertices, _ = mesh.to_vertices_and_faces()
+    points = np.asarray(vertices, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or not np.all(np.isfinite(points)):
+        raise ValueError(f"{source}: expected finite 3-D vertices, found shape {points.shape}")
+    return panel_from_points(points, name or getattr(mesh, "name", None) or "compas_mesh", source, n_ctrl, degree,
+                         fairness)
+
+
+def panel_from_points(points, name: str, source: str = "points", n_ctrl=(8, 8), degree=(4, 4),
+                      fairness: float = 1e-6) -> Panel:
+    """A target panel fitted to (m, 3) points (y up, metres) as :func:`load_panel` fits a mesh file's
+    vertices; ``source`` names where they came from in the panel's description."""
     fit = fit_surface(points, n_ctrl=n_ctrl, degree=degree, fairness=fairness)
     return Panel(
         name,
         fit.surface,
-        description=f"fitted to {Path(path).name} ({len(points)} vertices)",
+        description=f"fitted to {source} ({len(points)} vertices)",
         fit_rms=fit.rms,
         fit_max=fit.max_error,
     )
+
+
+def _is_compas_json(path) -> bool:
+    """Whether ``path`` is a .json file in COMPAS's format (a top-level ``dtype``), not control points."""
+    path = Path(path)
+    if path.suffix.lower() != ".json" or not path.is_file():
+        return False
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError):
+        return False  # _read_control reports it
+    return isinstance(data, dict) and "dtype" in data
+
+
+def _compas():
+    try:
+        import compas
+    except ImportError as err:  # optional extra
+        raise ImportError("reading a COMPAS panel needs the optional package compas (pip install compas)") from err
+    return compas

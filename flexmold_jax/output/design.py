@@ -81,6 +81,11 @@ Files
   The four boards overlap in the drawing (each in its own frame); they are
   separated by layer.
 
+``design.3dm`` (when rhino3dm is installed)
+  The design as one Rhino file: a layer per board centerline (``BOARD_i``), the
+  verified membrane coloured by its distance to the target, the target posed as
+  that distance measures it, and the clamp frame (:mod:`flexmold_jax.output.rhino`).
+
 ``machine.json`` (schema ``"flexmold_jax.machine/1"``)
   ``p_star_pa``; ``sensor``: ``x_m``, ``z_m`` (centre of the panel region:
   mean x and z of the posed target), ``target_height_m`` (the optimised
@@ -113,8 +118,10 @@ Figures (``figures=True``; matplotlib through its Agg canvas, pyvista off-screen
 from __future__ import annotations
 
 import csv
+import importlib.util
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -122,7 +129,9 @@ from ..machine.deflate import height_at
 from ..design.metrics import distances, error_vectors
 from .files import atomic_path, write_json, write_membrane
 
-__all__ = ["SCHEMA", "MACHINE_SCHEMA", "write_design", "board_frames", "target_faces", "fig11_steps"]
+__all__ = ["SCHEMA", "MACHINE_SCHEMA", "write_design", "board_frames", "target_faces", "fig11_steps",
+           "membrane_point_data", "verification_pose", "verification_point_data", "ShownMembrane",
+           "shown_membrane"]
 
 SCHEMA = "flexmold_jax.design/1"
 MACHINE_SCHEMA = "flexmold_jax.machine/1"
@@ -522,6 +531,75 @@ def _curves_fig(path, design, frames, TF):
     return _save(fig, path)
 
 
+# ----------------------------------------------------------------------------- membranes
+
+def membrane_point_data(design) -> dict:
+    """The point data of ``membrane.vtu``: ``height``, ``distance_to_target`` (m, to the posed target)
+    and, for a verified design, the verification's ``pinned`` and ``contact_curve``."""
+    x = np.asarray(design.membrane, dtype=np.float64)
+    posed = np.asarray(design.target.posed, dtype=np.float64)
+    data = {"height": x[:, 1], "distance_to_target": distances(posed, target_faces(posed), x)}
+    ver = design.verification
+    if ver is not None:
+        data["pinned"] = np.asarray(ver.pinned, dtype=bool)
+        data["contact_curve"] = np.asarray(ver.contact_curve).astype(np.int32)
+    return data
+
+
+def verification_pose(design) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) of the panel on the verified membrane: the verification's re-fitted pose where there is
+    one (the pose of metrics.json's ``verification``), else the design's (machine = R y + t)."""
+    vpose = getattr(design, "verification_pose", None) if design.verification is not None else None
+    R, t = (design.R, design.t) if vpose is None else vpose
+    return np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+
+
+def verification_point_data(design) -> dict | None:
+    """The point data of ``verification.vtu`` (None for an unverified design): ``height``,
+    ``distance_to_target`` (m, to the target at :func:`verification_pose`), ``pinned``,
+    ``contact_curve`` and ``offset_from_optimized`` ((n, 3), m)."""
+    ver = design.verification
+    if ver is None:
+        return None
+    xv = np.asarray(ver.x, dtype=np.float64)
+    vposed = _verified_target(design)
+    return {"height": xv[:, 1], "distance_to_target": distances(vposed, target_faces(vposed), xv),
+            "pinned": np.asarray(ver.pinned, dtype=bool), "contact_curve": np.asarray(ver.contact_curve).astype(np.int32),
+            "offset_from_optimized": xv - np.asarray(design.membrane, dtype=np.float64)}
+
+
+def _verified_target(design) -> np.ndarray:
+    vpose = getattr(design, "verification_pose", None)
+    return np.asarray(design.target.posed, dtype=np.float64) if vpose is None else _posed(design.target.points, *vpose)
+
+
+class ShownMembrane(NamedTuple):
+    """The membrane a design's results show and the target it is measured against.
+
+    ``x`` (n, 3) m; ``point_data`` as :func:`verification_point_data` or :func:`membrane_point_data`;
+    ``state`` "verified" / "optimized"; ``pose`` (R, t) of the target; ``target`` the (k, 3) posed
+    target points, m, machine frame.
+    """
+
+    x: np.ndarray
+    point_data: dict
+    state: str
+    pose: tuple
+    target: np.ndarray
+
+
+def shown_membrane(design) -> ShownMembrane:
+    """The verified membrane (re-simulated from scratch with the extracted boards) with the target at
+    :func:`verification_pose`, or, for an unverified design, the optimised one with the target at the
+    design's pose."""
+    if design.verification is not None:
+        return ShownMembrane(np.asarray(design.verification.x, dtype=np.float64), verification_point_data(design),
+                             "verified", verification_pose(design), _verified_target(design))
+    pose = (np.asarray(design.R, dtype=np.float64), np.asarray(design.t, dtype=np.float64))
+    return ShownMembrane(np.asarray(design.membrane, dtype=np.float64), membrane_point_data(design), "optimized",
+                         pose, np.asarray(design.target.posed, dtype=np.float64))
+
+
 # ----------------------------------------------------------------------------- entry point
 
 def write_design(design, out_dir, *, figures: bool = True) -> dict[str, Path]:
@@ -549,21 +627,12 @@ def write_design(design, out_dir, *, figures: bool = True) -> dict[str, Path]:
     put("metrics.json", write_json(out / "metrics.json", _metrics_json(design)))
 
     # membranes and target
-    data = {"height": x[:, 1], "distance_to_target": distances(posed, TF, x)}
-    if ver is not None:
-        data["pinned"] = np.asarray(ver.pinned, dtype=bool)
-        data["contact_curve"] = np.asarray(ver.contact_curve).astype(np.int32)
+    data = membrane_point_data(design)
     for ext in ("vtu", "ply"):
         put(f"membrane.{ext}", write_membrane(out / f"membrane.{ext}", x, F, data))
     if ver is not None:
-        xv = np.asarray(ver.x, dtype=np.float64)
-        vpose = getattr(design, "verification_pose", None)
-        vposed = posed if vpose is None else _posed(design.target.points, *vpose)
-        vdata = {"height": xv[:, 1], "distance_to_target": distances(vposed, target_faces(vposed), xv),
-                 "pinned": np.asarray(ver.pinned, dtype=bool),
-                 "contact_curve": np.asarray(ver.contact_curve).astype(np.int32),
-                 "offset_from_optimized": xv - x}
-        put("verification.vtu", write_membrane(out / "verification.vtu", xv, F, vdata))
+        put("verification.vtu", write_membrane(out / "verification.vtu", np.asarray(ver.x, dtype=np.float64), F,
+                                               verification_point_data(design)))
     tdata = {"distance_to_membrane": distances(x, F, posed),
              "panel_xyz": np.asarray(design.target.points, dtype=np.float64)}
     for ext in ("vtu", "ply"):
@@ -575,6 +644,9 @@ def write_design(design, out_dir, *, figures: bool = True) -> dict[str, Path]:
     put("curves.csv", _write_csv(out / "curves.csv", curves))
     put("curves.dxf", _write_dxf(out / "curves.dxf", frames, design.scene))
     put("machine.json", write_json(out / "machine.json", _machine_json(design, frames, F)))
+    if importlib.util.find_spec("rhino3dm") is not None:  # optional: the design as one Rhino file
+        from .rhino import write_3dm
+        put("design.3dm", write_3dm(design, out / "design.3dm"))
 
     if figures:
         rows, N = _fig11_data(design, F)

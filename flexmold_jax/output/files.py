@@ -13,14 +13,15 @@ import numpy as np
 
 from ..geometry.io import atomic_path, write_mesh
 
-__all__ = ["atomic_path", "write_json", "write_membrane"]
+__all__ = ["atomic_path", "jsonable", "write_json", "write_text", "write_membrane"]
 
 
-def _jsonable(v):
+def jsonable(v):
+    """``v`` with numpy/JAX values turned into floats, ints and lists (dicts and sequences walked)."""
     if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, (np.generic, np.ndarray)) or hasattr(v, "__array__"):
         a = np.asarray(v)
         return a.item() if a.ndim == 0 else a.tolist()
@@ -30,7 +31,14 @@ def _jsonable(v):
 def write_json(path, data: dict) -> Path:
     """Write ``data`` (numpy/JAX values allowed) as indented JSON."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
+        tmp.write_text(json.dumps(jsonable(data), indent=2) + "\n")
+    return Path(path)
+
+
+def write_text(path, text: str) -> Path:
+    """Write ``text`` (a markdown table, a report) to ``path``."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
     return Path(path)
 
 
