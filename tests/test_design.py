@@ -226,6 +226,30 @@ def test_max_restarts_ends_the_run(reachable, start_deflation):
     assert radius[2] == pytest.approx(0.25 * moved[1], rel=1e-12) and 0 < moved[2] <= radius[2] * (1 + 1e-12)
 
 
+def test_a_failed_verification_discards_its_round(reachable, start_deflation):
+    """A stub machine whose second verification does not settle (DeflationError): that round is
+    discarded like one that verified worse (restart from the best round with a quarter of its move as
+    the radius) and the design goes on to its last round, returning the first."""
+    from flexmold_jax.machine.deflate import DeflationError
+
+    _, start, target = reachable
+    calls = []
+
+    def machine(scene, p=None, progress=False, record=False, inflation=None):
+        calls.append(p)
+        if len(calls) == 3:  # the start, the first verification, then this one
+            raise DeflationError("Newton failed at -700 Pa even with the minimum step 2 Pa")
+        return start_deflation
+
+    with pytest.warns(RuntimeWarning, match="verification failed"):
+        design = optimize_supports(start, target, gn(rounds=3, trust_radius=1e-2, verify=True, max_steps=1),
+                                   machine=machine)
+    failed = design.rounds[1]
+    assert len(design.rounds) == 3 and "Newton failed" in failed["error"] and failed["verification"] is None
+    assert design.rounds[2]["trust_radius_m"] == pytest.approx(0.25 * failed["moved_m"], rel=1e-12)
+    assert design.chosen_round == 0 and len(calls) == 4
+
+
 def test_machine_search_runs_between_rounds_on_the_injected_machine(reachable, start_deflation):
     """With ``search.steps`` the rounds call the machine search between them, on the machine passed
     as ``machine=``: a stub that always makes the same membrane gives a zero Jacobian, so the search

@@ -31,6 +31,8 @@ band_edge = 0
 rounds = 1
 max_steps = 2
 h0 = "eq7"
+[seams]
+passes = 0
 [out]
 figures = false
 """

@@ -36,12 +36,16 @@ class Target:
         points: (k, 3) target points y_i, m (panel frame).
         R: (3, 3) rotation; t: (3,) translation, m: machine = R y + t.
         weights: (k,) weights w_i (e.g. areas, m^2); None for equal weights 1/k.
+        n_panel: the first ``n_panel`` points are the panel's own, on which its metrics are measured;
+            the others (e.g. a facade's seam points, :mod:`.seams`) count in D and the pose fit only.
+            None: all k.
     """
 
     points: np.ndarray
     R: np.ndarray = None
     t: np.ndarray = None
     weights: np.ndarray = None
+    n_panel: int | None = None
 
     def __post_init__(self):
         P = np.asarray(self.points, dtype=float)
@@ -52,6 +56,8 @@ class Target:
         object.__setattr__(self, "t", np.zeros(3) if self.t is None else np.asarray(self.t, float))
         w = np.full(P.shape[0], 1.0 / P.shape[0]) if self.weights is None else np.asarray(self.weights, float)
         object.__setattr__(self, "weights", w)
+        if self.n_panel is not None and not 0 < self.n_panel <= P.shape[0]:
+            raise ValueError(f"n_panel must be in 1..{P.shape[0]}, found {self.n_panel}")
 
     @classmethod
     def from_panel(cls, panel, R=None, t=None, samples: int = 41) -> "Target":
@@ -66,8 +72,13 @@ class Target:
         """(k, 3) target points in machine coordinates, m."""
         return self.points @ self.R.T + self.t
 
+    @property
+    def panel_posed(self) -> np.ndarray:
+        """(n_panel, 3) the panel's own target points in machine coordinates, m."""
+        return self.posed[:self.n_panel]
+
     def with_pose(self, R, t) -> "Target":
-        return Target(self.points, R, t, self.weights)
+        return Target(self.points, R, t, self.weights, self.n_panel)
 
 
 def objective_at(mesh, x, target: Target) -> float:

@@ -15,8 +15,9 @@ best round with the radius a quarter of the discarded round's largest node move.
 A kept round whose ratio is above 3/4 and whose move reached the radius doubles
 it; a kept round with a poor ratio keeps it (the first round is always kept, and
 the machine's own jumps, 0.01-0.05 mm, would otherwise shrink it on noise).
-``max_restarts`` discarded rounds in a row, or a gain below ``round_tol``, end the
-design. ``keep_best`` returns the best round. Boards whose extracted ends cross at a
+A round whose verification fails (the machine's Newton does not settle on its boards) is
+discarded the same way. ``max_restarts`` discarded rounds in a row, or a gain below
+``round_tol``, end the design. ``keep_best`` returns the best round. Boards whose extracted ends cross at a
 shared corner are trimmed to meet there
 (:func:`~flexmold_jax.geometry.polyline.trim_at_crossings`).
 
@@ -34,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.polyline import trim_at_crossings
-from ..machine.deflate import deflate
+from ..machine.deflate import DeflationError, deflate
 from ..machine.scene import MachineScene
 from .checkpoint import Progress, load_checkpoint, restore, save_checkpoint
 from .icp import icp_pose
@@ -77,9 +78,9 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
     timings = dict(weingarten=0.0, forward=0.0, optimize=0.0, extract=0.0, verify=0.0)
     t0 = time.perf_counter()
     h_start = support_height(scene)
-    bbox = np.ptp(target.points, axis=0)
+    bbox = np.ptp(target.points[:target.n_panel], axis=0)
     F = scene.mesh.F
-    metric = lambda x, tg: table1_metrics(x, F, tg.posed, bbox=bbox)
+    metric = lambda x, tg: table1_metrics(x, F, tg.panel_posed, bbox=bbox)
 
     saved = load_checkpoint(checkpoint) if (resume and checkpoint is not None) else None
     t1 = time.perf_counter()
@@ -130,7 +131,26 @@ def optimize_supports(scene: MachineScene, target: Target, options: DesignOption
         if not opts.verify:
             break
         t4 = time.perf_counter()
-        verified = _verify(machine, final_scene, state, target, opts, metric, inflation)
+        try:
+            verified = _verify(machine, final_scene, state, target, opts, metric, inflation)
+        except DeflationError as err:  # the machine did not settle on these boards: a discarded round
+            if best is None or prog.radius is None:
+                raise
+            warnings.warn(f"design round {prog.round}: the verification failed ({err}); the round is discarded",
+                          RuntimeWarning, stacklevel=2)
+            moved = model.moved(state)
+            prog.rounds.append(dict(optimized=prog.metrics["optimized"], verification=None, error=str(err),
+                                    trust_radius_m=model.radius, moved_m=moved, ratio=None,
+                                    boards_outside_bands=list(outside)))
+            timings["verify"] += time.perf_counter() - t4
+            prog.restarts += 1
+            if (moved == 0.0 or prog.round + 1 >= opts.rounds
+                    or (opts.max_restarts is not None and prog.restarts >= opts.max_restarts)):
+                break
+            radius = _next_radius(prog.radius, moved, None, False, opts.ablation.trust_update)
+            model, state = _next_round(best, opts, radius, prog, target.weights, machine)
+            save(state)
+            continue
         inflation = verified.deflation.inflation
         prog.metrics["verification_fixed_pose"] = verified.fixed_pose
         prog.metrics["verification"] = verified.refitted

@@ -47,7 +47,7 @@ def support_height(scene: MachineScene) -> float:
 
 def interior_seed(target: Target) -> np.ndarray:
     """(2,) x-z centre of the posed target, m: a point inside the contact ring."""
-    return target.posed[:, [0, 2]].mean(axis=0)
+    return target.panel_posed[:, [0, 2]].mean(axis=0)
 
 
 def pressure_search(model: FrozenContact, state, opts: DesignOptions):
@@ -102,7 +102,7 @@ def height_search(scene: MachineScene, target: Target, opts: DesignOptions, mach
             records.append(dict(lift_m=lift, error=str(err).splitlines()[0], chosen=False))
             break
         D = model.objective(state.x, state.target)
-        mae = table1_metrics(state.x, sc.mesh.F, state.target.posed)["mae_mm"]
+        mae = table1_metrics(state.x, sc.mesh.F, state.target.panel_posed)["mae_mm"]
         records.append(dict(lift_m=lift, p_star_pa=float(state.p), D=float(D), mae_mm=float(mae), chosen=False))
         if best is not None and not D < best[-1]:
             break

@@ -41,7 +41,7 @@ from .fitting import lsq_surface
 
 __all__ = [
     "Panel", "HALF_WIDTH", "PAPER_K_RANGES", "PAPER_P8_GAUSS_AREA",
-    "names", "get", "summary", "measure", "facade_surface", "height_field_surface",
+    "names", "get", "summary", "measure", "facade_surface", "facade_window", "height_field_surface",
 ]
 
 HALF_WIDTH = 0.1025  # m, half the 205 mm panel width
@@ -172,10 +172,20 @@ def get(name: str) -> Panel:
         return Panel(name, height_field_surface(coeffs, h, (-h, h), (-h, h)), desc)
     if name not in names():
         raise ValueError(f"unknown panel {name!r}, expected one of {names()}")
-    x0, z0 = _facade_cell(name)
-    coeffs, y0 = _shifted(_FACADE, 3 * h, x0, z0)
-    surface = height_field_surface(coeffs, 3 * h, (-h, h), (-h, h))
-    return Panel(name, surface, _FACADE_DESCRIPTIONS[name], offset=(x0, float(y0), z0))
+    return facade_window(*_facade_cell(name), name=name, description=_FACADE_DESCRIPTIONS[name])
+
+
+def facade_window(x0: float, z0: float, half=(HALF_WIDTH, HALF_WIDTH), name: str | None = None,
+                  description: str = "") -> Panel:
+    """The panel of the facade design surface over |x - x0| <= half[0], |z - z0| <= half[1] (m, facade
+    coordinates; default 205 x 205 mm), with the ``offset`` that puts it back; P1..P9 are the windows
+    of the 3 x 3 grid. Other windows are other splits of the facade (e.g. to see where a region would
+    fit the machine better)."""
+    coeffs, y0 = _shifted(_FACADE, 3 * HALF_WIDTH, x0, z0)
+    hx, hz = map(float, half)
+    surface = height_field_surface(coeffs, 3 * HALF_WIDTH, (-hx, hx), (-hz, hz))
+    label = name or f"window({x0 * 1e3:+.0f}, {z0 * 1e3:+.0f}) mm, {2e3 * hx:.0f} x {2e3 * hz:.0f} mm"
+    return Panel(label, surface, description, offset=(float(x0), float(y0), float(z0)))
 
 
 @partial(jax.jit, static_argnames="n_grid")
