@@ -53,7 +53,8 @@ def table1_scene(panel: str, design: Path | None = None):
     metrics = json.loads(design_file(d, panel, "metrics.json").read_text())
     supports = tuple(Support(tuple(map(tuple, C[C[:, 0] == i][:, 2:5].tolist())), 0.005)
                      for i in np.unique(C[:, 0]).astype(int))
-    scene = load_design_config(ROOT / "experiments" / "configs" / f"{panel.lower()}.toml").machine.scene(supports)
+    scene = replace(load_design_config(ROOT / "experiments" / "configs" / f"{panel.lower()}.toml").machine,
+                    supports=supports)
     return replace(scene, membrane=scene.membrane.with_bands(supports)), float(metrics["p_star_pa"])
 
 

@@ -305,7 +305,8 @@ def _check_panels(args) -> int:
             cfg = PanelConfig(name=item) if item in panels.names() else PanelConfig(file=item)
             loaded.append(cfg.load())
         except (ValueError, OSError) as err:
-            raise UsageError(f"--check {item}: {err}") from None
+            text = str(err)  # most name the file already
+            raise UsageError(f"--check {text}" if text.startswith(item) else f"--check {item}: {text}") from None
     scene = default_scene()
     rows = [check_panel(p, scene).as_dict() for p in loaded]
     table = checks_table(rows)

@@ -3,8 +3,10 @@
 :func:`from_dict` walks a dataclass's type hints: nested dataclasses are tables,
 ``tuple[...]``/``list[...]`` are arrays, ``Literal[...]`` restricts strings.
 Unknown keys and values of the wrong type are rejected with a message that
-names the key path; range checks live in each dataclass's ``__post_init__`` and
-are reported with the same path.
+names the key path; each number's accepted range is declared on its field
+(:mod:`flexmold_jax.ranges`) and checked with the dataclass's other checks in its
+``__post_init__``, reported with the same path. :func:`check_mesh_size` refuses a
+membrane too fine or too large to mesh before it is meshed.
 """
 from __future__ import annotations
 
@@ -14,9 +16,14 @@ import types
 import typing
 from pathlib import Path
 
-from .machine.scene import MachineScene, square_supports
+from .machine.scene import MachineScene, MembraneConfig, SquareBoards
+from .ranges import FieldError
 
-__all__ = ["ConfigError", "from_dict", "load_toml", "read_toml", "load_scene"]
+__all__ = ["ConfigError", "MAX_VERTICES", "from_dict", "load_toml", "read_toml", "load_scene", "check_mesh_size"]
+
+MAX_VERTICES = 100_000
+"""The largest membrane mesh, in estimated vertices, that :func:`check_mesh_size` lets through unless told
+otherwise (the default mesh has 5,607); ``flexmold --max-vertices N`` raises it."""
 
 
 class ConfigError(ValueError):
@@ -24,12 +31,18 @@ class ConfigError(ValueError):
 
 
 def read_toml(path) -> dict:
-    """The table of a TOML file; a missing or malformed file is a :class:`ConfigError`."""
+    """The table of a TOML file; a missing, unreadable or malformed file is a :class:`ConfigError`."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config is a folder, not a TOML file: {path}")
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
+    except PermissionError:
+        raise ConfigError(f"cannot read config {path}: permission denied") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a TOML file (it is not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: invalid TOML: {err}") from None
 
@@ -53,6 +66,8 @@ def from_dict(cls, data, where: str = "config"):
         return cls(**kwargs)
     except ConfigError:
         raise
+    except FieldError as err:
+        raise ConfigError(f"{where}.{err.name}: {err.problem}") from None
     except (ValueError, TypeError) as err:
         raise ConfigError(f"{where}: {err}") from None
 
@@ -120,9 +135,22 @@ def load_scene(path) -> MachineScene:
     if square is not None:
         if "supports" in data:
             raise ConfigError(f"{path.name}: give either [square] or [[supports]], not both")
-        try:
-            data["supports"] = [dict(points=[list(p) for p in s.points], radius=s.radius)
-                                for s in square_supports(**square)]
-        except TypeError as err:
-            raise ConfigError(f"{path.name}.square: {err}") from None
+        data["supports"] = [dict(points=[list(p) for p in s.points], radius=s.radius)
+                            for s in from_dict(SquareBoards, square, f"{path.name}.square").supports()]
+    if not data.get("supports"):
+        raise ConfigError(f"{path.name}: a machine scene needs its supports: [[supports]] tables with "
+                          f"points = [[x, y, z], ...], or a [square] table (docs/cli.md, \"Configs\")")
     return from_dict(MachineScene, data, where=path.name)
+
+
+def check_mesh_size(membrane: MembraneConfig, where: str, max_vertices: int | None = MAX_VERTICES):
+    """Refuse, before meshing, a membrane whose mesh would have more than ``max_vertices`` vertices
+    (:meth:`~flexmold_jax.machine.MembraneConfig.vertex_estimate`; None: no limit). ``where`` names
+    the config table in the message."""
+    n = membrane.vertex_estimate()
+    if max_vertices is not None and n > max_vertices:
+        m = membrane
+        rows = f", strip rows {m.band_edge:g} m apart" if m.band_edge else ""
+        raise ConfigError(f"{where}: the membrane would have about {n:,} vertices ({m.width:g} x {m.depth:g} m at "
+                          f"edge {m.edge:g} m{rows}), more than the limit of {max_vertices:,}: use a coarser mesh, or "
+                          f"raise the limit with --max-vertices")

@@ -1,4 +1,4 @@
-"""Experiment configurations (TOML) and the runs behind ``flexmold design`` / ``flexmold facade``.
+"""Experiment configurations (TOML) and the run behind ``flexmold design`` (``flexmold facade``: :mod:`flexmold_jax.facade`).
 
 A *design* config names one target panel, the machine and the design options::
 
@@ -24,8 +24,9 @@ A *design* config names one target panel, the machine and the design options::
     figures = true
 
 A *facade* config has ``panels = ["P1", ...]`` (default: the nine facade
-panels), ``workers`` and the same ``[machine]``, ``[design]``, ``[out]``
-tables, shared by every panel.
+panels), ``workers``, ``screen_limit``, the same ``[machine]``, ``[design]``,
+``[out]`` tables, shared by every panel, and ``[seams]``
+(:class:`~flexmold_jax.design.SeamOptions`: how neighbours are designed together).
 
 Everything is read strictly (:func:`flexmold_jax.config.from_dict`): unknown
 keys and bad values are :class:`~flexmold_jax.config.ConfigError` naming the key
@@ -34,7 +35,6 @@ path, e.g. ``tp1.toml.design.smoothing: smoothing and curve_smoothing must be >=
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import platform
 import time
@@ -45,15 +45,16 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, from_dict, read_toml
-from .design import DesignOptions, design_mold
+from .design import DesignOptions, SeamOptions, design_mold
 from .geometry import panels
 from .geometry.io import load_panel
-from .machine.scene import ContactConfig, MachineScene, MaterialConfig, MembraneConfig, Schedule, square_supports
+from .machine.scene import MachineScene
 from .output import write_design, write_json
+from .ranges import check_fields, number
 
-__all__ = ["PanelConfig", "MachineConfig", "OutConfig", "DesignConfig", "FacadeConfig", "load_design_config",
+__all__ = ["PanelConfig", "machine_from_dict", "OutConfig", "DesignConfig", "FacadeConfig", "load_design_config",
            "design_overrides", "load_facade_config", "config_kind", "design_options_from_dict", "run_design",
-           "design_panel_task", "run_facade", "summarize_design", "facade_markdown", "facade_panel_names"]
+           "summarize_design", "config_record", "facade_panel_names"]
 
 
 def facade_panel_names() -> tuple[str, ...]:
@@ -102,55 +103,6 @@ class PanelConfig:
 
 
 @dataclass(frozen=True)
-class MachineConfig:
-    """The machine of a design: :class:`~flexmold_jax.machine.MachineScene` without supports.
-
-    Same fields and defaults as MachineScene (``panel_half_size`` is set by the
-    design from the posed panel). ``pressure`` is the first deflation's pressure;
-    the design then optimises p* within ``design.p_bounds``.
-    """
-
-    membrane: MembraneConfig = field(default_factory=MembraneConfig)
-    material: MaterialConfig = field(default_factory=MaterialConfig)
-    schedule: Schedule = field(default_factory=Schedule)
-    contact: ContactConfig = field(default_factory=ContactConfig)
-    pressure: float = -1000.0
-    gravity: float = 9.81
-    panel_weight: float = 0.0
-    box_depth: float = 0.3
-    max_support_height: float = 0.15
-    bending: bool = True
-    tol: float = 1e-9
-
-    def __post_init__(self):
-        if not (math.isfinite(self.pressure) and self.pressure < 0):
-            raise ValueError(f"pressure must be a finite suction pressure (< 0), Pa, found {self.pressure}")
-        for name in ("gravity", "panel_weight"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, found {v}")
-        if not (self.box_depth > 0 and math.isfinite(self.max_support_height)
-                and self.max_support_height > -self.box_depth):
-            raise ValueError(f"need box_depth > 0 and max_support_height > -box_depth, found "
-                             f"{self.box_depth}, {self.max_support_height}")
-        if not self.tol > 0:
-            raise ValueError(f"tol must be positive, found {self.tol}")
-        self.scene()  # anything else MachineScene checks
-
-    def placeholder_supports(self):
-        """Four square supports that fit this machine (the design replaces them)."""
-        m = self.membrane
-        half = min(0.13, 0.25 * min(m.width, m.depth))
-        height = min(0.05, self.max_support_height)
-        return square_supports(half=half, height=height, corner_gap=min(0.015, half / 4))
-
-    def scene(self, supports=None) -> MachineScene:
-        """The :class:`MachineScene` with ``supports`` (default: :meth:`placeholder_supports`)."""
-        kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return MachineScene(supports=tuple(supports) if supports is not None else self.placeholder_supports(), **kw)
-
-
-@dataclass(frozen=True)
 class OutConfig:
     """Output options: ``dir`` (default output folder; ``--out`` overrides), ``figures`` (PNG figures)."""
 
@@ -166,13 +118,14 @@ class DesignConfig:
     """
 
     panel: PanelConfig
-    machine: MachineConfig = field(default_factory=MachineConfig)
+    machine: MachineScene = field(default_factory=MachineScene)
     design: DesignOptions = field(default_factory=DesignOptions)
     out: OutConfig = field(default_factory=OutConfig)
     source: str | None = None
 
     def scene(self) -> MachineScene:
-        return self.machine.scene()
+        """The machine, without supports (the design makes them)."""
+        return self.machine
 
 
 @dataclass(frozen=True)
@@ -180,19 +133,23 @@ class FacadeConfig:
     """A facade: ``panels`` (library names, default P1..P9) designed with shared machine/design options.
 
     ``workers``: dask workers of the default LocalCluster (``--workers`` overrides).
+    ``seams``: how neighbouring panels are designed together (:class:`~flexmold_jax.design.SeamOptions`).
+    ``screen_limit``: the check before the designs flags a panel whose Weingarten fit (rms) is worse, m;
+    on P1..P9 the verified MAE follows the fit (0.40 mm fit: 0.41 mm MAE; 0.28: 0.35; others 0.02-0.20: 0.06-0.22).
     """
 
     panels: tuple[str, ...] = field(default_factory=facade_panel_names)
-    machine: MachineConfig = field(default_factory=MachineConfig)
+    machine: MachineScene = field(default_factory=MachineScene)
     design: DesignOptions = field(default_factory=DesignOptions)
     out: OutConfig = field(default_factory=OutConfig)
-    workers: int = 1
+    workers: int = number(1, "[1, 64]", integer=True)
+    seams: SeamOptions = field(default_factory=SeamOptions)
+    screen_limit: float = number(2.5e-4, "(0, 0.01)", "m")
     source: str | None = None
 
     def __post_init__(self):
+        check_fields(self)
         check_panel_names(self.panels)
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise ValueError(f"workers must be an integer >= 1, found {self.workers!r}")
 
     def panel_config(self, name: str) -> DesignConfig:
         return DesignConfig(PanelConfig(name=name), self.machine, self.design, self.out, self.source)
@@ -228,11 +185,20 @@ def _table(data, key, where, required=False):
     return value
 
 
+def machine_from_dict(data, where: str = "machine") -> MachineScene:
+    """The machine of a design config's ``[machine]`` table: the :class:`~flexmold_jax.machine.MachineScene`
+    fields but its supports and panel region, which the design makes (read strictly, as every table)."""
+    made = sorted({"supports", "panel_half_size"} & set(data))
+    if made:
+        raise ConfigError(f"{where}: {made} cannot be given: the design makes the supports and places the panel")
+    return from_dict(MachineScene, data, where)
+
+
 def _common(data, where):
     machine = _table(data, "machine", where)
     design = _table(data, "design", where)
     out = _table(data, "out", where)
-    return dict(machine=MachineConfig() if machine is None else from_dict(MachineConfig, machine, f"{where}.machine"),
+    return dict(machine=MachineScene() if machine is None else machine_from_dict(machine, f"{where}.machine"),
                 design=DesignOptions() if design is None else design_options_from_dict(design, f"{where}.design"),
                 out=OutConfig() if out is None else from_dict(OutConfig, out, f"{where}.out"))
 
@@ -250,12 +216,7 @@ def config_kind(data: dict) -> str:
 
 def _read(path, expect):
     path = Path(path)
-    if path.is_dir():
-        raise ConfigError(f"config is a folder, not a TOML file: {path}")
-    try:
-        data = read_toml(path)
-    except (PermissionError, IsADirectoryError, UnicodeDecodeError) as err:
-        raise ConfigError(f"cannot read config {path}: {err}") from None
+    data = read_toml(path)
     kind = config_kind(data)
     if kind != expect and kind != "unknown":
         hint = {"design": "flexmold design", "facade": "flexmold facade", "scene": "flexmold simulate"}[kind]
@@ -280,15 +241,16 @@ def load_design_config(path) -> DesignConfig:
 
 
 def load_facade_config(path) -> FacadeConfig:
-    """Read a facade config: ``panels``, ``workers``, ``[machine]``, ``[design]``, ``[out]``."""
+    """Read a facade config: ``panels``, ``workers``, ``[machine]``, ``[design]``, ``[seams]``, ``[out]``."""
     path, data = _read(path, "facade")
     where = path.name
-    allowed = {"panels", "workers", "machine", "design", "out"}
+    allowed = {"panels", "workers", "screen_limit", "machine", "design", "out", "seams"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {unknown}; expected some of {sorted(allowed)}")
-    top = from_dict(_FacadeTop, {k: data[k] for k in ("panels", "workers") if k in data}, where)
+    top = from_dict(_FacadeTop, {k: data[k] for k in ("panels", "workers", "screen_limit") if k in data}, where)
     kw = {k: v for k, v in dataclasses.asdict(top).items() if v is not None}
+    kw["seams"] = from_dict(SeamOptions, _table(data, "seams", where) or {}, f"{where}.seams")
     if "panels" in kw:
         kw["panels"] = tuple(kw["panels"])
     try:
@@ -301,6 +263,7 @@ def load_facade_config(path) -> FacadeConfig:
 class _FacadeTop:
     panels: tuple[str, ...] | None = None
     workers: int | None = None
+    screen_limit: float | None = None
 
 
 # -- running ---------------------------------------------------------------------------------------
@@ -345,12 +308,12 @@ def design_overrides(items, design) -> dict:
             value = text  # a bare word: a string
         current = getattr(design, key)
         if isinstance(value, dict) and dataclasses.is_dataclass(current):
-            value = from_dict(type(current), {**_config_record(current), **value}, f"--design {key}")
+            value = from_dict(type(current), {**config_record(current), **value}, f"--design {key}")
         out[key] = tuple(value) if isinstance(value, list) else value
     return out
 
 
-def _config_record(config) -> dict:
+def config_record(config) -> dict:
     def conv(v):
         if dataclasses.is_dataclass(v) and not isinstance(v, type):
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
@@ -361,150 +324,28 @@ def _config_record(config) -> dict:
 
 
 def run_design(config: DesignConfig, out_dir, *, resume: bool = False, progress: bool = True,
-               figures: bool | None = None, panel=None) -> dict:
+               figures: bool | None = None, panel=None, design=None, annotate=None) -> dict:
     """Design ``config``'s panel and write everything to ``out_dir``; returns :func:`summarize_design` + files.
 
     ``resume``: continue from ``out_dir/checkpoint.npz``.
     ``panel``: the loaded panel, if the caller has it already (default: ``config.panel.load()``).
+    ``design``: the design function, ``design(panel, scene, options, checkpoint=, resume=) -> DesignResult``
+    (default :func:`~flexmold_jax.design.design_mold`; a facade's seam passes continue earlier designs).
+    ``annotate``: ``annotate(DesignResult) -> dict`` of entries added to the summary (and run.json).
     """
     out = Path(out_dir)
     panel = config.panel.load() if panel is None else panel
-    options = dataclasses.replace(config.design, progress=progress)
-    out.mkdir(parents=True, exist_ok=True)
+    options = dataclasses.replace(config.design, progress=progress)  # the folder is made by its first file
     t0 = time.perf_counter()
-    design = design_mold(panel, config.scene(), options, checkpoint=out / "checkpoint.npz", resume=bool(resume))
+    design = design_mold if design is None else design
+    result = design(panel, config.scene(), options, checkpoint=out / "checkpoint.npz", resume=bool(resume))
     seconds = time.perf_counter() - t0
-    written = write_design(design, out, figures=config.out.figures if figures is None else figures)
+    written = write_design(result, out, figures=config.out.figures if figures is None else figures)
     files = {k: str(v) for k, v in written.items()}
-    summary = summarize_design(design, config.panel.title, seconds)
+    summary = summarize_design(result, config.panel.title, seconds)
+    summary.update(annotate(result) if annotate is not None else {})
     summary["out"] = str(out)
     summary["files"] = files
     summary["host"] = dict(node=platform.node(), pid=os.getpid(), cpus=os.cpu_count())
-    write_json(out / "run.json", dict(summary, config=_config_record(config), resumed=bool(resume)))
+    write_json(out / "run.json", dict(summary, config=config_record(config), resumed=bool(resume)))
     return summary
-
-
-def design_panel_task(config: DesignConfig, out_dir: str, figures: bool = True) -> dict:
-    """One facade task (runs on a dask worker): design a panel, write OUT/<panel>/, return its summary.
-
-    Failures come back as ``{"panel": ..., "error": "..."}`` so one panel does not stop the facade.
-    """
-    t0 = time.perf_counter()
-    try:
-        return run_design(config, out_dir, progress=False, figures=figures)
-    except Exception as err:  # reported per panel in facade.json / facade.md
-        return dict(panel=config.panel.title, error=f"{type(err).__name__}: {err}", seconds=time.perf_counter() - t0,
-                    out=str(out_dir), host=dict(node=platform.node(), pid=os.getpid()))
-
-
-def run_facade(config: FacadeConfig, out_dir, *, workers: int | None = None, scheduler: str | None = None,
-               task=design_panel_task, processes: bool = True, figures: bool | None = None,
-               progress: bool = True, skip_existing: bool = False) -> dict:
-    """Design every facade panel in parallel with dask.distributed; write OUT/facade.json and OUT/facade.md.
-
-    Args:
-        workers: LocalCluster workers (default ``config.workers``), one thread each.
-        scheduler: address of a running scheduler (``Client(address)``) instead of a LocalCluster.
-        task: the per-panel function ``task(DesignConfig, out_dir, figures) -> dict``.
-        processes: LocalCluster workers as processes (True) or threads in this process.
-        skip_existing: reuse OUT/<panel>/run.json of panels already designed.
-    """
-    import json
-
-    from dask.distributed import Client, LocalCluster, as_completed
-    from tqdm.auto import tqdm
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    n_workers = int(workers or config.workers)
-    if n_workers < 1:
-        raise ValueError(f"--workers must be >= 1, found {n_workers}")
-    figs = config.out.figures if figures is None else figures
-    results, todo = {}, []
-    for name in config.panels:
-        done = out / name / "run.json"
-        if skip_existing and done.is_file():
-            rec = json.loads(done.read_text())
-            rec.pop("config", None)
-            results[name] = dict(rec, reused=True)
-        else:
-            todo.append(name)
-    t0 = time.perf_counter()
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=None)
-        client = Client(cluster)
-    try:
-        t_ready = time.perf_counter()
-        n_live = len(client.scheduler_info().get("workers", {}))
-        futures = {client.submit(task, config.panel_config(name), str(out / name), figs, key=f"design-{name}",
-                                 pure=False): name for name in todo}
-        bar = tqdm(total=len(futures), desc="facade", unit="panel", disable=not progress)
-        for fut in as_completed(futures):
-            name = futures[fut]
-            try:
-                results[name] = fut.result()
-            except Exception as err:  # a worker died or the task raised
-                results[name] = dict(panel=name, error=f"{type(err).__name__}: {err}")
-            bar.update(1)
-            bar.set_postfix_str(f"{name}: {_status(results[name])}")
-        bar.close()
-        wall = time.perf_counter() - t_ready
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    rows = [results[n] for n in config.panels]
-    task_seconds = sum(float(r.get("seconds") or 0.0) for r in rows if not r.get("reused"))
-    record = dict(panels=rows, workers=n_workers if not scheduler else n_live, scheduler=scheduler or "LocalCluster",
-                  processes=processes if not scheduler else None, wall_s=wall,
-                  startup_s=t_ready - t0, sum_task_s=task_seconds,
-                  parallel_efficiency=(task_seconds / (wall * max(n_live if scheduler else n_workers, 1)))
-                  if wall > 0 and todo else None,
-                  n_failed=sum(1 for r in rows if r.get("error")), config=_config_record(config),
-                  host=dict(node=platform.node(), cpus=os.cpu_count()))
-    write_json(out / "facade.json", record)
-    (out / "facade.md").write_text(facade_markdown(record))
-    return record
-
-
-def _status(r: dict) -> str:
-    if r.get("error"):
-        return "failed"
-    m = (r.get("metrics") or {}).get("verification") or (r.get("metrics") or {}).get("optimized") or {}
-    return f"MAE {m.get('mae_mm', float('nan')):.3f} mm"
-
-
-def _fmt(v, spec=".3f"):
-    return "-" if v is None else format(v, spec)
-
-
-def facade_markdown(record: dict) -> str:
-    """Markdown table of a facade run: MAE/MAX optimised vs verification, p*, time per panel."""
-    lines = [f"# Facade: {len(record['panels'])} panels",
-             "",
-             f"workers: {record['workers']} ({record['scheduler']}), wall {record['wall_s']:.1f} s "
-             f"(+ {record.get('startup_s', 0.0):.1f} s cluster start), sum of panel times {record['sum_task_s']:.1f} s"
-             + (f", parallel efficiency {record['parallel_efficiency']:.2f} (sum / (wall x workers); the speed-up is "
-                f"wall(1 worker) / wall(N): experiments/facade_speedup.py)" if record.get("parallel_efficiency") else ""),
-             "",
-             "| panel | MAE start [mm] | MAX start [mm] | MAE opt [mm] | MAX opt [mm] | MAE verif [mm] | MAX verif [mm] "
-             "| p* [Pa] | h0 [mm] | rounds | steps | time [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in record["panels"]:
-        if r.get("error"):
-            lines.append(f"| {r['panel']} | failed: {r['error'][:120].replace('|', '/')} | | | | | | | | | | "
-                         f"{_fmt(r.get('seconds'), '.1f')} |")
-            continue
-        m = r.get("metrics") or {}
-        i, o, v = m.get("initial") or {}, m.get("optimized") or {}, m.get("verification") or {}
-        h0 = r.get("h0_m")
-        lines.append(f"| {r['panel']} | {_fmt(i.get('mae_mm'))} | {_fmt(i.get('max_mm'))} | {_fmt(o.get('mae_mm'))} | "
-                     f"{_fmt(o.get('max_mm'))} | {_fmt(v.get('mae_mm'))} | {_fmt(v.get('max_mm'))} | "
-                     f"{_fmt(r.get('p_star_pa'), '.1f')} | {_fmt(None if h0 is None else 1e3 * h0, '.1f')} | "
-                     f"{r.get('rounds', '-')} | {r.get('steps', '-')} | "
-                     f"{_fmt(r.get('seconds'), '.1f')}{' (reused)' if r.get('reused') else ''} |")
-    return "\n".join(lines) + "\n"

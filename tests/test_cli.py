@@ -15,7 +15,7 @@ import meshio
 import numpy as np
 import pytest
 
-from flexmold_jax import cli, experiment
+from flexmold_jax import cli, experiment, facade
 from flexmold_jax.config import ConfigError
 from flexmold_jax.design import DesignOptions
 from flexmold_jax.machine.scene import MachineScene, MembraneConfig
@@ -123,7 +123,7 @@ def test_shipped_config_parses(path):
         cfg = experiment.load_design_config(path)
         assert cfg.panel.name in experiment.panels.names()
     assert isinstance(cfg.design, DesignOptions)
-    assert isinstance(cfg.machine.scene(), MachineScene)
+    assert isinstance(cfg.machine, MachineScene) and cfg.machine.supports == ()  # the design makes them
     m = cfg.machine.membrane
     if path.stem in ("tp1", "tp2", "tp3", "tp4", "facade") or path.stem.startswith("ablation"):
         d = MembraneConfig()  # the shipped configs run at the default resolution (TP2: wider strips of 2 mm rows)
@@ -141,9 +141,9 @@ def test_shipped_config_parses(path):
     if path.stem == "ablation_membrane_only":
         assert cfg.machine.bending is False
     if path.stem in ("tp1", "tp3"):  # the recommended settings are the library's defaults
-        assert cfg.design == DesignOptions() and cfg.machine == experiment.MachineConfig()
+        assert cfg.design == DesignOptions() and cfg.machine == MachineScene()
     if path.stem == "tp4":  # ... but for the board height, which the config gives (the search's result)
-        assert cfg.design == DesignOptions(h0=0.125) and cfg.machine == experiment.MachineConfig()
+        assert cfg.design == DesignOptions(h0=0.125) and cfg.machine == MachineScene()
 
 
 def test_a_config_naming_only_the_panel_starts_where_the_python_defaults_start(tmp_path):
@@ -162,15 +162,23 @@ def test_a_config_naming_only_the_panel_starts_where_the_python_defaults_start(t
     assert from_config == from_python
 
 
-def test_machine_config_mirrors_machine_scene():
-    scene_fields = {f.name for f in dataclasses.fields(MachineScene)} - {"supports", "panel_half_size"}
-    assert {f.name for f in dataclasses.fields(experiment.MachineConfig)} == scene_fields
-    cfg, scene = experiment.MachineConfig(), MachineScene(supports=experiment.MachineConfig().placeholder_supports())
-    for name in scene_fields:
-        expected = getattr(cfg, name)
-        if name == "membrane":  # a scene places its bands around its own supports
-            expected = expected.with_bands(scene.supports)
-        assert expected == getattr(scene, name), name
+def test_the_machine_table_is_read_into_a_machine_scene(tmp_path):
+    """[machine] holds MachineScene's own fields, nested tables included, but the supports and the panel
+    region, which the design makes."""
+    from flexmold_jax.machine.scene import Schedule
+
+    p = tmp_path / "m.toml"
+    p.write_text('[panel]\nname = "TP1"\n[machine]\npressure = -900.0\nbending = false\nbox_depth = 0.25\n'
+                 '[machine.schedule]\nstep = 100.0\n[machine.membrane]\nedge = 0.02\n')
+    cfg = experiment.load_design_config(p)
+    assert cfg.machine == MachineScene(pressure=-900.0, bending=False, box_depth=0.25, schedule=Schedule(step=100.0),
+                                       membrane=MembraneConfig(edge=0.02))
+    assert {f.name for f in dataclasses.fields(MachineScene)} - {"supports", "panel_half_size"} <= \
+        set(experiment.config_record(cfg)["machine"])
+    for key, value in (("panel_half_size", "[0.1, 0.1]"), ("supports", "[]")):
+        p.write_text(f'[panel]\nname = "TP1"\n[machine]\n{key} = {value}\n')
+        with pytest.raises(ConfigError, match=f"m.toml.machine.*{key}.*the design makes"):
+            experiment.load_design_config(p)
 
 
 def test_design_options_follow_design_options_fields(tmp_path):
@@ -182,7 +190,7 @@ def test_design_options_follow_design_options_fields(tmp_path):
     assert cfg.design.h0 == 0.04 and cfg.design.p_bounds == (-2500.0, -300.0) and cfg.design.ablation.icp_dofs == "full"
     assert cfg.design.weingarten.max_iter == 7 and cfg.design.weingarten.n_ctrl == (9, 9)
     assert cfg.design.trust_radius == 0.001
-    assert cfg.machine.scene().bending is False and cfg.out.figures is False
+    assert cfg.machine.bending is False and cfg.out.figures is False
 
 
 BAD = {
@@ -257,7 +265,8 @@ def _stub_design(panel, calls):
         metrics={"initial": _metrics(1.0), "optimized": _metrics(0.4), "verification": _metrics(0.5)},
         p_star=-812.5, h0=0.05, h0_eq7=0.3, h0_search=(), R=np.eye(3), t=np.zeros(3), timings={"total": 0.01},
         history=({"D": 2.0}, {"D": 1.0}), curves=[np.zeros((3, 3))] * 4, panel=panel, rounds=({}, {}),
-        chosen_round=1)
+        chosen_round=1, verification=None, verification_pose=None,
+        scene=types.SimpleNamespace(membrane=types.SimpleNamespace(band_lines=()), panel_half_size=(0.1, 0.1)))
 
 
 @pytest.fixture
@@ -321,7 +330,7 @@ def test_facade_in_threads(stub_design, tmp_path, capsys):
     """LocalCluster(processes=False) (--threads): the stubs live in this process; processes=True is
     the default for real runs but too slow to start here."""
     p = tmp_path / "facade.toml"
-    p.write_text('workers = 3\n[machine.membrane]\nedge = 0.02\n[design]\nmax_steps = 5\n')
+    p.write_text('workers = 3\n[machine.membrane]\nedge = 0.02\n[design]\nmax_steps = 5\n[seams]\npasses = 0\n')
     out = tmp_path / "facade"
     code, stdout, err = run_cli(capsys, "facade", p, "--out", out, "--workers", "1", "--threads",
                                 "--panels", "P5", "P8", "--quiet", "--no-figures")
@@ -334,18 +343,18 @@ def test_facade_in_threads(stub_design, tmp_path, capsys):
     assert record["panels"][0]["metrics"]["optimized"]["mae_mm"] == 0.4
     assert (out / "P5" / "metrics.json").is_file() and (out / "P8" / "run.json").is_file()
     md = (out / "facade.md").read_text()
-    assert "| P8 | 1.000 | 4.000 | 0.400 | 1.600 | 0.500 | 2.000 | -812.5 | 50.0 | 2 | 1 |" in md and "workers: 1" in md
+    assert "| P8 | 1.000 | 4.000 | 0.400 | 1.600 | 0.500 | 2.000 | - | -812.5 | 50.0 | 2 | 1 |" in md and "workers: 1" in md
 
 
 def test_facade_task_failure_is_reported(tmp_path):
-    def task(config, out_dir, figures):
+    def task(config, out_dir, figures, work):
         if config.panel.name == "P2":
             raise RuntimeError("boom")
         return dict(panel=config.panel.name, seconds=0.1, p_star_pa=-700.0, steps=2,
                     metrics={"optimized": _metrics(0.3), "verification": None})
 
     cfg = experiment.FacadeConfig(panels=("P1", "P2"))
-    record = experiment.run_facade(cfg, tmp_path, workers=1, processes=False, task=task, progress=False)
+    record = facade.run_facade(cfg, tmp_path, workers=1, processes=False, task=task, progress=False)
     assert record["n_failed"] == 1
     assert "boom" in record["panels"][1]["error"]
     assert "failed: RuntimeError: boom" in (tmp_path / "facade.md").read_text()
@@ -406,7 +415,7 @@ def test_simulate_fills_the_compilation_cache_unless_told_not_to(tmp_path):
         if jax_dir is not None:
             env["JAX_COMPILATION_CACHE_DIR"] = str(jax_dir)
         out = tmp_path / "out"  # each run's membrane is read before the next run writes its own
-        r = subprocess.run(_console() + list(flags) + ["simulate", "--out", str(out), "--edge", "0.08"],
+        r = subprocess.run(_console() + list(flags) + ["simulate", "--out", str(out), "--edge", "0.08", "--force"],
                            capture_output=True, text=True, env=env, timeout=300)
         assert r.returncode == 0, r.stderr
         return meshio.read(out / "membrane.vtu").points, sorted(p.name for p in cache.glob("*")) if cache.exists() else []

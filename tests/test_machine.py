@@ -253,7 +253,7 @@ def test_bad_scenes_are_rejected(supports, match):
 
 
 def test_bad_support_values_are_rejected():
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match=r"points\[0\]\[1\] must be a number in \[-5, 5\] m, found nan"):
         Support(((0.0, float("nan"), 0.0), (0.1, 0.0, 0.0)))
     with pytest.raises(ValueError, match="radius"):
         Support(((0.0, 0.0, 0.0), (0.1, 0.0, 0.0)), radius=-0.005)

@@ -5,11 +5,17 @@ model start and design state, the step snapshots and the best verified round so
 far (its final machine state, not its event log). It is written after every
 step, when a round's steps end and when a round starts; a design resumed from it
 continues as it would have, except that an optax optimiser restarts its own state.
+
+Checkpoints carry a schema (:data:`SCHEMA`; one without is of the same layout, written before it
+was recorded). :func:`load_checkpoint` refuses a damaged, truncated or foreign file, or one of
+another schema, with a :class:`CheckpointError` that names the file and
+what to do (delete it, or design without resuming); it never unpickles anything.
 """
 from __future__ import annotations
 
 import json
 import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +30,18 @@ from .result import RoundOutcome
 from .search import history_tangent, interior_seed, with_curves
 from .step import FrozenContact, LoopState
 
-__all__ = ["Progress", "save_checkpoint", "load_checkpoint", "restore"]
+__all__ = ["SCHEMA", "CheckpointError", "Progress", "save_checkpoint", "load_checkpoint", "restore"]
+
+SCHEMA = "flexmold_jax.checkpoint/1"
+"""The schema of the checkpoints written here (``meta["schema"]``)."""
+
+_META = ("round", "step", "opt_state", "history", "metrics", "rounds", "p", "radius", "restarts", "stepped",
+         "h0_search", "start_p", "R", "t", "n_curves")
+_ARRAYS = ("x", "start_x", "start_pinned", "start_curve", "snapshots")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed from (damaged, truncated, foreign or of another schema)."""
 
 
 @dataclass
@@ -61,7 +78,8 @@ def save_checkpoint(path, prog: Progress, model: FrozenContact, state: LoopState
     """Write everything needed to continue the design, and the best verified round so far (npz, atomically)."""
     x0, pinned, curve, p = prog.start
     saved_opt = prog.opt_state if prog.opt_state is None or isinstance(prog.opt_state, float) else None
-    meta = dict(round=prog.round, step=prog.step, opt_state=saved_opt, history=prog.history, metrics=prog.metrics,
+    meta = dict(schema=SCHEMA, round=prog.round, step=prog.step, opt_state=saved_opt, history=prog.history,
+                metrics=prog.metrics,
                 rounds=prog.rounds, p=state.p, radius=prog.radius, restarts=prog.restarts, stepped=prog.stepped,
                 h0_search=prog.h0_search, start_p=float(p), R=np.asarray(state.target.R).tolist(),
                 t=np.asarray(state.target.t).tolist(), n_curves=len(model.scene.supports))
@@ -84,12 +102,32 @@ def save_checkpoint(path, prog: Progress, model: FrozenContact, state: LoopState
 
 
 def load_checkpoint(path) -> dict | None:
-    """The arrays of a checkpoint and its "meta" record, or None when ``path`` does not exist."""
-    if not Path(path).exists():
+    """The arrays of a checkpoint and its "meta" record, or None when ``path`` does not exist.
+
+    Raises :class:`CheckpointError` for a file that is not a complete checkpoint of :data:`SCHEMA`."""
+    path = Path(path)
+    if not path.exists():
         return None
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    data["meta"] = json.loads(str(data["meta"]))
+    fix = "delete it, or run the design without --resume to start afresh"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(str(data["meta"]))
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, TypeError) as err:
+        what = "not a checkpoint" if isinstance(err, KeyError) else "damaged or truncated"
+        raise CheckpointError(f"checkpoint {path} is {what} ({type(err).__name__}); {fix}") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"checkpoint {path} is not a checkpoint (its record is no table); {fix}")
+    if meta.get("schema", SCHEMA) != SCHEMA:  # none: written before the schema was recorded, the same layout
+        raise CheckpointError(f"checkpoint {path} has schema {meta['schema']!r}, not {SCHEMA!r} (another version "
+                              f"wrote it); {fix}")
+    n = meta.get("n_curves")
+    missing = [k for k in _META if k not in meta] + [k for k in _ARRAYS if k not in data]
+    missing += [f"support_{i}" for i in range(n if isinstance(n, int) else 0) if f"support_{i}" not in data]
+    if missing:
+        shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        raise CheckpointError(f"checkpoint {path} is incomplete or not a design's checkpoint (no {shown}); {fix}")
+    data["meta"] = meta
     return data
 
 

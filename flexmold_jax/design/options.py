@@ -14,8 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-import numpy as np
-
+from ..ranges import check_fields, number
 from .weingarten import WeingartenOptions
 
 __all__ = ["DesignOptions", "Ablations", "MachineSearchOptions", "OPTIMIZERS", "CONTACT_MOTIONS", "FOLLOW_MODELS"]
@@ -28,15 +27,6 @@ CONTACT_MOTIONS = FOLLOW_MODELS + ("history",)
 def _need(ok, message):
     if not ok:
         raise ValueError(message)
-
-
-def _length_or_none(value, name):
-    """A positive length in m, or None (0 in a TOML file, which has no null)."""
-    if value == 0 and not isinstance(value, bool):
-        return None
-    _need(value is None or (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0),
-          f"{name} must be a positive length in m, or 0 / None for no limit, found {value!r}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -67,20 +57,19 @@ class Ablations:
     """
 
     optimizer: Literal["gradient", "gauss-newton", "lbfgs", "adam"] = "gradient"
-    learning_rate: float = 2e-4
+    learning_rate: float = number(2e-4, "(0, 1]", "m")
     parametrization: Literal["curve", "vertex"] = "curve"
-    curve_smoothing: float = 1e-2
+    curve_smoothing: float = number(1e-2, "[0, 1e6]")
     contact_motion: Literal["hybrid", "rigid", "normal", "history"] = "hybrid"
     icp_dofs: Literal["paper", "full"] = "paper"
     pressure_pose: Literal["refit", "fixed"] = "refit"
     trust_update: Literal["ratio", "fixed"] = "ratio"
 
     def __post_init__(self):
+        check_fields(self)
         _need(self.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}, found {self.optimizer!r}")
-        _need(self.learning_rate > 0, f"learning_rate must be positive, found {self.learning_rate}")
         _need(self.parametrization in ("curve", "vertex"),
               f"parametrization must be 'curve' or 'vertex', found {self.parametrization!r}")
-        _need(self.curve_smoothing >= 0, f"curve_smoothing must be >= 0, found {self.curve_smoothing}")
         _need(self.contact_motion in CONTACT_MOTIONS,
               f"contact_motion must be one of {CONTACT_MOTIONS}, found {self.contact_motion!r}")
         _need(self.contact_motion != "history" or self.parametrization == "curve",
@@ -110,20 +99,14 @@ class MachineSearchOptions:
         workers: deflations run side by side (the Jacobian's 2 b columns).
     """
 
-    steps: int = 0
-    fd_step: float = 1e-3
-    radius: float = 2e-3
-    tol: float = 1e-3
-    workers: int = 2
+    steps: int = number(0, "[0, 1000]", integer=True)
+    fd_step: float = number(1e-3, "(0, 0.05)", "m")
+    radius: float = number(2e-3, "(0, 0.05)", "m")
+    tol: float = number(1e-3, "[0, 1)")
+    workers: int = number(2, "[1, 16]", integer=True)
 
     def __post_init__(self):
-        _need(type(self.steps) is int and self.steps >= 0, f"search.steps must be an integer >= 0, found {self.steps!r}")
-        for name in ("fd_step", "radius"):
-            v = getattr(self, name)
-            _need(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < 0.05,
-                  f"search.{name} must be a length in (0, 0.05) m, found {v!r}")
-        _need(isinstance(self.tol, (int, float)) and 0 <= self.tol < 1, f"search.tol must be in [0, 1), found {self.tol!r}")
-        _need(type(self.workers) is int and self.workers >= 1, f"search.workers must be an integer >= 1, found {self.workers!r}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -190,33 +173,33 @@ class DesignOptions:
         progress: tqdm bars.
     """
 
-    rounds: int = 5
-    max_steps: int = 15
-    trust_radius: float | None = 0.001
-    final_trust_radius: float | None = None
-    max_restarts: int | None = 2
-    round_tol: float | None = None
+    rounds: int = number(5, "[1, 1000]", integer=True)
+    max_steps: int = number(15, "[0, 100000]", integer=True)
+    trust_radius: float | None = number(0.001, "[0, 1]", "m", optional=True)
+    final_trust_radius: float | None = number(None, "[0, 1]", "m")
+    max_restarts: int | None = number(2, "[0, 1000]", integer=True, optional=True)
+    round_tol: float | None = number(None, "[0, 1)")
     keep_best: bool = True
-    rel_tol: float = 1e-3
-    step_length: float = 1e-3
-    max_halvings: int = 6
-    objective_power: float = 2.0
-    smoothing: float = 3.0
+    rel_tol: float = number(1e-3, "[0, 1]")
+    step_length: float = number(1e-3, "(0, 1]", "m")
+    max_halvings: int = number(6, "[0, 100]", integer=True)
+    objective_power: float = number(2.0, "[2, 16]")
+    smoothing: float = number(3.0, "[0, 1000]")
     curve_directions: Literal["plane", "normal", "in_plane"] = "plane"
-    h0: Literal["search", "eq7"] | float = "search"
-    max_h0: float = 0.05
-    h0_step: float = 0.025
-    h0_range: tuple[float, float] = (-0.1, 0.125)
+    h0: Literal["search", "eq7"] | float = number("search", "[-5, 5]", "m", words=("search", "eq7"))
+    max_h0: float = number(0.05, "(0, 5]", "m")
+    h0_step: float = number(0.025, "(0, 1]", "m")
+    h0_range: tuple[float, float] = number((-0.1, 0.125), "[-5, 5]", "m")
     icp: bool = True
-    target_samples: int = 41
+    target_samples: int = number(41, "[3, 201]", integer=True)
     optimize_pressure: bool = True
     pressure_each_round: bool = True
-    p_bounds: tuple[float, float] = (-2000.0, -600.0)
-    p_tol: float = 0.5
+    p_bounds: tuple[float, float] = number((-2000.0, -600.0), "[-1e5, 0)", "Pa")
+    p_tol: float = number(0.5, "(0, 1e4]", "Pa")
     interior: bool = True
     reuse_factor: bool = True
     verify: bool = True
-    curve_samples: int = 33
+    curve_samples: int = number(33, "[3, 257]", integer=True)
     weingarten: WeingartenOptions = field(default_factory=WeingartenOptions)
     search: MachineSearchOptions = field(default_factory=MachineSearchOptions)
     ablation: Ablations = field(default_factory=Ablations)
@@ -228,35 +211,18 @@ class DesignOptions:
               f"search must be a MachineSearchOptions, found {type(self.search).__name__}")
         _need(isinstance(self.weingarten, WeingartenOptions),
               f"weingarten must be a WeingartenOptions, found {type(self.weingarten).__name__}")
+        check_fields(self)
         set_ = lambda name, v: object.__setattr__(self, name, v)
-        set_("trust_radius", _length_or_none(self.trust_radius, "trust_radius"))
-        set_("final_trust_radius", _length_or_none(self.final_trust_radius, "final_trust_radius"))
-        if self.max_restarts == 0 and not isinstance(self.max_restarts, bool):
-            set_("max_restarts", None)
-        _need(int(self.max_steps) >= 0 and int(self.max_halvings) >= 0, "max_steps and max_halvings must be >= 0")
-        _need(int(self.rounds) >= 1, f"rounds must be >= 1, found {self.rounds}")
+        for name in ("trust_radius", "final_trust_radius", "max_restarts"):  # TOML has no null: 0 is none
+            if getattr(self, name) == 0:
+                set_(name, None)
         _need(self.curve_directions in ("normal", "plane", "in_plane"),
               f"curve_directions must be 'normal', 'plane' or 'in_plane', found {self.curve_directions!r}")
-        _need(self.rel_tol >= 0 and self.step_length > 0, "rel_tol >= 0 and step_length > 0 required")
         _need(self.trust_radius is None or self.ablation.parametrization == "curve",
               "trust_radius needs the curve parametrization (it bounds the centerline nodes): "
               "set trust_radius = None with ablation.parametrization = 'vertex'")
-        _need(self.final_trust_radius is None or (self.trust_radius is not None and int(self.rounds) >= 2),
+        _need(self.final_trust_radius is None or (self.trust_radius is not None and self.rounds >= 2),
               f"final_trust_radius needs a trust_radius and rounds >= 2, found {self.final_trust_radius!r}")
-        _need(self.max_restarts is None or (type(self.max_restarts) is int and self.max_restarts >= 1),
-              f"max_restarts must be None, 0 or an integer >= 1, found {self.max_restarts!r}")
-        _need(self.round_tol is None or (isinstance(self.round_tol, (int, float)) and not isinstance(self.round_tol, bool)
-                                         and 0 <= self.round_tol < 1),
-              f"round_tol must be None or a share in [0, 1), found {self.round_tol!r}")
-        _need(self.smoothing >= 0, f"smoothing must be >= 0, found {self.smoothing}")
-        _need(isinstance(self.objective_power, (int, float)) and not isinstance(self.objective_power, bool)
-              and 2 <= self.objective_power <= 16,
-              f"objective_power must be a number in [2, 16], found {self.objective_power!r}")
-        _need(self.h0 in ("eq7", "search") or (isinstance(self.h0, (int, float)) and not isinstance(self.h0, bool)
-                                                and np.isfinite(self.h0)),
-              f"h0 must be 'eq7', 'search' or a height in m, found {self.h0!r}")
-        _need(self.max_h0 > 0, f"max_h0 must be positive, found {self.max_h0}")
-        _need(self.h0_step > 0, f"h0_step must be a positive length in m, found {self.h0_step}")
         _need(self.h0 != "search" or self.optimize_pressure,
               "h0 = 'search' moves the boards while p* sits on a bound of p_bounds: it needs optimize_pressure = true "
               "(or set h0 = 'eq7' or a height)")
@@ -264,7 +230,5 @@ class DesignOptions:
               f"h0_range must be (lowest, highest) heights in m, found {self.h0_range}")
         _need(isinstance(self.pressure_each_round, bool),
               f"pressure_each_round must be true or false, found {self.pressure_each_round!r}")
-        _need(int(self.target_samples) >= 3 and int(self.curve_samples) >= 3, "target_samples, curve_samples >= 3")
-        lo, hi = self.p_bounds
-        _need(lo < hi < 0, f"p_bounds must be increasing suction pressures (< 0), found {self.p_bounds}")
-        _need(self.p_tol > 0, f"p_tol must be positive, found {self.p_tol}")
+        _need(len(self.p_bounds) == 2 and self.p_bounds[0] < self.p_bounds[1],
+              f"p_bounds must be (lowest, highest) suction pressures in Pa, found {self.p_bounds}")

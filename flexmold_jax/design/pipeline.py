@@ -39,19 +39,37 @@ from .search import chosen_lift, pipes
 from .supports import InitialSupports, initial_supports
 from .weingarten import WeingartenFit, weingarten_fit
 
-__all__ = ["design_mold", "initial_design"]
+__all__ = ["MIN_PANEL_SIZE", "design_mold", "initial_design", "check_panel_size"]
+
+MIN_PANEL_SIZE = 0.02
+"""The smallest panel side, in plan, that a design takes on, m (20 mm)."""
 
 
-def initial_design(panel, scene: MachineScene, options: DesignOptions | None = None
+def check_panel_size(panel, scene: MachineScene):
+    """Refuse a panel that is smaller in plan than :data:`MIN_PANEL_SIZE` or larger than ``scene``'s
+    membrane (ValueError naming both sizes; the usual cause is a file in millimetres or kilometres)."""
+    u = np.linspace(0.0, 1.0, 9)
+    U, V = np.meshgrid(u, u, indexing="ij")
+    x, z = np.ptp(np.asarray(panel.surface(U.ravel(), V.ravel())).reshape(-1, 3)[:, [0, 2]], axis=0)
+    m = scene.membrane
+    if min(x, z) < MIN_PANEL_SIZE or x > m.width or z > m.depth:
+        raise ValueError(f"the panel spans {x * 1e3:.4g} x {z * 1e3:.4g} mm in plan; the machine makes panels from "
+                         f"{MIN_PANEL_SIZE * 1e3:g} mm up to its membrane's {m.width * 1e3:g} x {m.depth * 1e3:g} mm "
+                         "(panel files are read in metres)")
+
+
+def initial_design(panel, scene: MachineScene, options: DesignOptions | None = None, fit: WeingartenFit | None = None
                    ) -> tuple[MachineScene, InitialSupports, WeingartenFit, float]:
-    """Weingarten initialisation in machine coordinates.
+    """Weingarten initialisation in machine coordinates (``fit``: the panel's Weingarten fit, if the
+    caller has it; default: fitted here).
 
     Returns (scene with the initial supports and the mesh bands placed around them,
     :class:`InitialSupports` (with the h0 used), :class:`WeingartenFit`, the h0 of
     Eq. 7 before clipping, m).
     """
     opts = options or DesignOptions()
-    fit = weingarten_fit(panel, opts.weingarten)
+    check_panel_size(panel, scene)
+    fit = weingarten_fit(panel, opts.weingarten) if fit is None else fit
     init = initial_supports(fit, panel, membrane_size=(scene.membrane.width, scene.membrane.depth),
                             contact_radius=scene.contact_radius(0), plane_offset=opts.weingarten.plane_offset,
                             samples=opts.curve_samples)
@@ -61,7 +79,7 @@ def initial_design(panel, scene: MachineScene, options: DesignOptions | None = N
     init = dataclasses.replace(init, curves=[c + lift for c in init.curves], t=init.t + lift, h0=h0)
     posed = Target.from_panel(panel, init.R, init.t, samples=9).posed
     half = np.max(np.abs(posed[:, [0, 2]]), axis=0)
-    supports = pipes(init.curves, scene.supports[0].radius)
+    supports = pipes(init.curves, scene.board_radius)
     scene = dataclasses.replace(scene, supports=supports, membrane=scene.membrane.with_bands(supports),
                                 panel_half_size=(float(half[0]), float(half[1])))
     return scene, init, fit, h0_eq7

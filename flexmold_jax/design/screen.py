@@ -9,8 +9,9 @@ Sec. 4.2) and reports, in about a second per panel after compilation:
   closest-point distance of the panel to the fitted surface (rms, max) and the relation's
   residual; this is the start's predicted error, since the deflated membrane can at best be such
   a surface;
-* whether the initial supports fit the machine: what the initialisation itself rejects (boards
-  whose pipes leave the membrane's footprint, boards crossing), and h0 inside
+* whether the initial supports fit the machine: what the initialisation itself rejects (a panel
+  smaller than 20 mm or larger than the membrane, boards whose pipes leave the membrane's
+  footprint, boards crossing), and h0 inside
   ``DesignOptions.h0_range`` (and whether Eq. 7 was clipped).
 
 Nothing is simulated: a full design still decides. ``flexmold panels --check`` prints it.
@@ -24,7 +25,7 @@ import numpy as np
 from ..geometry.panels import measure
 from ..machine.scene import MachineScene
 from .options import DesignOptions
-from .pipeline import initial_design
+from .pipeline import check_panel_size, initial_design
 from .weingarten import weingarten_fit
 
 __all__ = ["PanelCheck", "check_panel"]
@@ -76,16 +77,13 @@ def check_panel(panel, scene: MachineScene, options: DesignOptions | None = None
     """The quick report of module docstring for ``panel`` on the machine ``scene``."""
     opts = options or DesignOptions()
     curv = measure(panel.surface)
-    problems = []
-    try:
-        _, init, fit, h0_eq7 = initial_design(panel, scene, opts)
-    except ValueError as err:  # no Weingarten fit (e.g. the panel faces down), or the initial boards cross
-        init, h0_eq7 = None, float("nan")
+    problems, fit, init, h0_eq7 = [], None, None, float("nan")
+    try:  # too small or too large, no Weingarten fit (a dome, a flat panel), or the initial boards cross
+        check_panel_size(panel, scene)
+        fit = weingarten_fit(panel, opts.weingarten)
+        _, init, fit, h0_eq7 = initial_design(panel, scene, opts, fit=fit)
+    except ValueError as err:
         problems.append(str(err).splitlines()[0])
-        try:
-            fit = weingarten_fit(panel, opts.weingarten)
-        except ValueError:
-            fit = None
     u = np.linspace(0.0, 1.0, 9)
     U, V = np.meshgrid(u, u, indexing="ij")
     pts = np.asarray(panel.surface(U.ravel(), V.ravel())).reshape(-1, 3)

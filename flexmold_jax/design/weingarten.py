@@ -60,7 +60,9 @@ import numpy as np
 from scipy.optimize import nnls
 
 from ..geometry.bspline import BSplineSurface, basis_matrices, clamped_knots
+from ..geometry.curvature import mean_gaussian as surface_curvatures, normal as surface_normal
 from ..geometry.fitting import closest_points, extend_surface, lsq_surface, thin_plate_gram
+from ..ranges import check_fields, number
 from .weingarten_relation import DERIVATIVES, RELATIONS, mean_gaussian, relation_features, surface_features
 
 __all__ = ["WeingartenOptions", "WeingartenFit", "weingarten_fit"]
@@ -95,22 +97,23 @@ class WeingartenOptions:
 
     relation: str = "quadratic"
     formulation: str = "closed"
-    n_ctrl: tuple[int, int] = (8, 8)
-    degree: tuple[int, int] = (4, 4)
-    extension: float | None = None
-    plane_offset: float = 0.02
-    margin: float = 0.03
-    relation_samples: tuple[int, int] = (20, 20)
-    closeness_samples: tuple[int, int] = (24, 24)
-    closeness: float = 1.0
-    fairness: float = 1e-4
-    max_iter: int = 100
-    ftol: float = 1e-4
-    gtol: float = 1e-14
-    bound_tol: float = 1e-3
+    n_ctrl: tuple[int, int] = number((8, 8), "[2, 30]", integer=True)
+    degree: tuple[int, int] = number((4, 4), "[1, 10]", integer=True)
+    extension: float | None = number(None, "[0, 1]", "m")
+    plane_offset: float = number(0.02, "[0, 1]", "m")
+    margin: float = number(0.03, "[0, 1]", "m")
+    relation_samples: tuple[int, int] = number((20, 20), "[2, 100]", integer=True)
+    closeness_samples: tuple[int, int] = number((24, 24), "[2, 100]", integer=True)
+    closeness: float = number(1.0, "(0, 1e6]")
+    fairness: float = number(1e-4, "[0, 1e6]")
+    max_iter: int = number(100, "[1, 10000]", integer=True)
+    ftol: float = number(1e-4, "(0, 1]")
+    gtol: float = number(1e-14, "[0, 1]")
+    bound_tol: float = number(1e-3, "(0, 1]")
     fairness_reference: str = "start"
 
     def __post_init__(self):
+        check_fields(self)
         for name, allowed in (("relation", RELATIONS), ("formulation", FORMULATIONS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}: expected one of {allowed}, found {getattr(self, name)!r}")
@@ -118,20 +121,8 @@ class WeingartenOptions:
             raise ValueError(f"fairness_reference: expected 'start' or 'zero', found {self.fairness_reference!r}")
         for name in ("n_ctrl", "degree", "relation_samples", "closeness_samples"):
             object.__setattr__(self, name, tuple(int(k) for k in np.broadcast_to(getattr(self, name), (2,))))
-        if any(d < 1 or n < d + 1 for n, d in zip(self.n_ctrl, self.degree)):
-            raise ValueError(f"n_ctrl, degree: expected degree >= 1 and n_ctrl >= degree + 1, found {self.n_ctrl}, {self.degree}")
-        if min(self.relation_samples + self.closeness_samples) < 2:
-            raise ValueError(f"samples: expected >= 2 per direction, found {self.relation_samples}, {self.closeness_samples}")
-        for name in ("plane_offset", "margin", "fairness"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name}: expected >= 0, found {getattr(self, name)}")
-        if self.extension is not None and not self.extension >= 0:
-            raise ValueError(f"extension: expected None or >= 0 m, found {self.extension}")
-        for name in ("closeness", "ftol", "bound_tol"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected > 0, found {getattr(self, name)}")
-        if not (self.gtol >= 0 and self.max_iter >= 1):
-            raise ValueError(f"gtol >= 0 and max_iter >= 1 expected, found {self.gtol}, {self.max_iter}")
+        if any(n < d + 1 for n, d in zip(self.n_ctrl, self.degree)):
+            raise ValueError(f"n_ctrl must exceed degree by at least one, found n_ctrl {self.n_ctrl}, degree {self.degree}")
 
     @property
     def extension_m(self) -> float:
@@ -242,12 +233,12 @@ def _prepare(target: BSplineSurface, opts: WeingartenOptions, law: str):
     blin = (w[1] * Bc.T @ Yn + w[2] * R @ Cref).ravel()
     data = _Data(Dw, Bc, Yn, R, np.kron(A, eye), blin, w, Cref, np.ones(2))
     data = jax.tree.map(jnp.asarray, data)
-    coef, f0 = _nnls_coefficients(jnp.asarray(C0), data, law)
+    coef, f0 = _nnls_coefficients(jnp.asarray(C0), data, law, target)
     data = data._replace(scale=jnp.asarray(1.0 / np.sqrt(np.mean(f0**2, axis=0))))
     return data, C0, coef, knots, box, centre, L
 
 
-def _nnls_coefficients(C, data, relation):
+def _nnls_coefficients(C, data, relation, target: BSplineSurface):
     """(lam, mu) >= 0 minimising |lam f1 + mu f2 - 1| at the relation samples (p = -1)."""
     f = np.asarray(_objective(C, 0.0, 0.0, data, relation)[1])
     if not np.all(np.isfinite(f)):
@@ -255,9 +246,29 @@ def _nnls_coefficients(C, data, relation):
     coef, _ = nnls(f, np.ones(len(f)))
     if not np.any(coef > 0):
         H = f[:, 1] / (2.0 if relation == "quadratic" else 1.0)
-        raise ValueError("target: the relation needs H > 0 for p < 0 (normal towards the open side of the membrane); "
-                         f"found H in [{H.min():.3g}, {H.max():.3g}] (scaled units). Reverse the orientation (flip u or v).")
+        raise ValueError("a membrane under suction makes only panels that sag like a bowl (mean "
+                         f"curvature H > 0 with the normal up); {_shape_advice(target)}")
     return coef, f
+
+
+def _shape_advice(target: BSplineSurface) -> str:
+    """What the panel ``target`` is instead of a bowl, and what to do about it (from its normal and H)."""
+    u = np.linspace(0.05, 0.95, 12)
+    U, V = np.meshgrid(u, u, indexing="ij")
+    d = target.derivatives(U.ravel(), V.ravel(), 2)
+    H = np.asarray(surface_curvatures(d)[0])
+    n_up = float(np.mean(np.asarray(surface_normal(d))[:, 1]))
+    size = float(np.linalg.norm(np.ptp(np.asarray(d[(0, 0)]).reshape(-1, 3), axis=0)))
+    if n_up < 0:
+        return ("its normal points down (-y): reverse its orientation (swap the u or v direction of its "
+                "control points)")
+    if np.max(np.abs(H)) * size < 1e-3:
+        return "this panel is flat, and a flat panel needs no flexible mold"
+    if np.median(H) < 0:
+        return (f"this one bulges up like a dome (H from {H.min():.3g} to {H.max():.3g} 1/m): design it turned "
+                "over (mirrored in y), a bowl, and cast the panel on that mold")
+    return (f"this one's mean curvature changes sign (H from {H.min():.3g} to {H.max():.3g} 1/m), and no "
+            "suction pressure fits it")
 
 
 # --- closed formulation: unknowns x = [C (3n), a, b] ----------------------------

@@ -164,6 +164,8 @@ class MachineRun:
     """Host-side state of one machine run: mesh, parameters, pinned set, contact bookkeeping."""
 
     def __init__(self, scene: MachineScene, progress: bool = False, record: bool = False):
+        if not scene.supports:
+            raise ValueError("the scene has no supports: running the machine needs its boards")
         self.scene = scene
         self.mesh = scene.mesh
         self.segments, self.seg_curve, self.seg_radius = scene.segments

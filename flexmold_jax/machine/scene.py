@@ -27,7 +27,8 @@ Choices where the paper is ambiguous (each a config option):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import math
+from dataclasses import MISSING, dataclass, field, replace
 from functools import lru_cache
 from typing import Literal
 
@@ -36,11 +37,14 @@ import numpy as np
 from ..material import Material
 from ..geometry.polyline import closest_on_polyline, plan_crossings
 from ..mesh import Mesh, banded_coordinates, graded_coordinates, grid, max_strip_aspect, strip_mesh
+from ..ranges import check_fields, number
 
-__all__ = ["STRIP_ASPECT", "MAX_PENETRATION", "EDGE_DEPTH", "membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
-           "MachineScene", "default_scene", "square_supports"]
+__all__ = ["BOARD_RADIUS", "STRIP_ASPECT", "MAX_PENETRATION", "EDGE_DEPTH", "membrane_mesh", "MembraneConfig", "MaterialConfig", "Support", "Schedule", "ContactConfig",
+           "MachineScene", "default_scene", "SquareBoards", "square_supports"]
 
 
+BOARD_RADIUS = 0.005
+"""The radius of a support board's bullnose top edge, m (5 mm)."""
 MAX_PENETRATION = 3e-4
 """The deepest a load step may push a vertex into a pipe without refinement, m (0.3 mm)."""
 EDGE_DEPTH = 1e-4
@@ -112,40 +116,32 @@ class MembraneConfig:
             stays fixed while its boards move).
     """
 
-    width: float = 0.66
-    depth: float = 0.88
-    edge: float = 0.01
-    coarse_edge: float | None = 0.03
-    fine_half_size: float = 0.17
+    width: float = number(0.66, "(0, 5]", "m")
+    depth: float = number(0.88, "(0, 5]", "m")
+    edge: float = number(0.01, "(0, 1]", "m")
+    coarse_edge: float | None = number(0.03, "(0, 1]", "m", optional=True)
+    fine_half_size: float = number(0.17, "(0, 2.5)", "m")
     pattern: Literal["regular", "alternating"] = "alternating"
-    band_edge: float | None = 0.0015
-    band_half_width: float = 0.015
-    band_core: float | None = 0.006
-    band_stagger: int | Literal["golden"] = 4
+    band_edge: float | None = number(0.0015, "[0, 0.1]", "m", optional=True)
+    band_half_width: float = number(0.015, "(0, 0.5]", "m")
+    band_core: float | None = number(0.006, "(0, 0.5]", "m", optional=True)
+    band_stagger: int | Literal["golden"] = number(4, "[1, 1000]", integer=True, words=("golden",))
     layout: Literal["strips", "grid"] = "strips"
-    band_along: float | None = None
-    band_lines: tuple[tuple[tuple[float, float], ...], ...] = ()
+    band_along: float | None = number(None, "(0, 0.5]", "m")
+    band_lines: tuple[tuple[tuple[float, float], ...], ...] = number((), "[-5, 5]", "m")
 
     def __post_init__(self):
+        check_fields(self)
         if self.band_edge == 0:  # TOML has no null: band_edge = 0 switches the bands off
             object.__setattr__(self, "band_edge", None)
-        _require(self.band_edge is None or self.band_edge > 0,
-                 f"membrane.band_edge must be 0 (no bands) or positive, found {self.band_edge}")
-        _require(self.coarse_edge is None or self.coarse_edge > 0,
-                 f"membrane.coarse_edge must be positive, found {self.coarse_edge}")
         # the defaults (30 mm coarse, 2 mm bands) must not make a coarser or finer edge invalid
         if self.coarse_edge is not None and self.coarse_edge < self.edge:
             object.__setattr__(self, "coarse_edge", self.edge)
         if self.band_edge is not None and self.band_edge >= self.edge:
             object.__setattr__(self, "band_edge", None)
-        _require(self.band_half_width > 0, f"membrane.band_half_width must be positive, found {self.band_half_width}")
-        _require(self.band_stagger == "golden" or (isinstance(self.band_stagger, int) and self.band_stagger >= 1),
-                 f"membrane.band_stagger must be a whole number >= 1 or 'golden', found {self.band_stagger!r}")
         _require(self.band_core is None or 0 < self.band_core <= self.band_half_width,
                  f"membrane.band_core must lie in (0, band_half_width = {self.band_half_width}], found {self.band_core}")
         _require(self.layout in ("strips", "grid"), f"membrane.layout must be 'strips' or 'grid', found {self.layout!r}")
-        _require(self.band_along is None or self.band_along > 0,
-                 f"membrane.band_along must be positive, found {self.band_along}")
         if self.band_edge is not None:
             if self.band_along is None:
                 object.__setattr__(self, "band_along", STRIP_ASPECT * self.band_edge)
@@ -158,10 +154,37 @@ class MembraneConfig:
                      f"lose their rows (leave band_along out: it follows band_edge at {STRIP_ASPECT:g}:1)")
         _require(all(len(line) >= 2 and all(len(p) == 2 for p in line) for line in self.band_lines),
                  f"membrane.band_lines must hold polylines of (x, z) points, found {self.band_lines}")
-        _require(self.width > 0 and self.depth > 0, f"membrane size must be positive, found {self.width} x {self.depth}")
-        _require(0 < self.edge <= min(self.width, self.depth) / 4, f"membrane.edge must be in (0, size/4], found {self.edge}")
-        _require(0 < self.fine_half_size < min(self.width, self.depth) / 2,
-                 f"membrane.fine_half_size must be in (0, size/2), found {self.fine_half_size}")
+        short = min(self.width, self.depth)
+        _require(self.edge <= short / 4, f"membrane.edge must be at most a quarter of the membrane's shorter side "
+                                         f"({short / 4:g} m), found {self.edge:g}")
+        _require(self.fine_half_size < short / 2, f"membrane.fine_half_size must be below half the membrane's shorter "
+                                                  f"side ({short / 2:g} m), found {self.fine_half_size:g}")
+
+    def vertex_estimate(self) -> int:
+        """About how many vertices :func:`membrane_mesh` makes of this config, from its sizes alone
+        (nothing is meshed; within a factor of two of the real count on the shipped configs).
+
+        Without ``band_lines`` (a design's membrane, whose boards are not made yet) the strips
+        are counted along four boards of 0.45 x the membrane's shorter side each."""
+        def axis(length, bands=0.0):  # nodes along one axis of the background grid
+            half, c = length / 2, self.coarse_edge or self.edge
+            fine = min(self.fine_half_size, half)
+            graded = math.log(c / self.edge) / math.log(1.25) + max(0.0, half - fine - 4 * (c - self.edge)) / c
+            return 2 * (fine / self.edge + graded + bands) + 1
+
+        if self.band_edge is None:
+            return int(axis(self.width) * axis(self.depth))
+        lines = [np.asarray(line, float) for line in self.band_lines] or [
+            np.array([[0.0, 0.0], [0.45 * min(self.width, self.depth), 0.0]])] * 4
+        a, along, hw = self.band_edge, self.band_along, self.band_half_width
+        core = self.band_core or hw
+        graded = math.log(along / a) / math.log(1.25) + max(0.0, hw - core - 4 * (along - a)) / along
+        rows = 2 * (core / a + graded) + 1
+        if self.layout == "grid":  # bands across the whole membrane, in x and in z
+            bands = len(lines) / 2 * rows / 2
+            return int(axis(self.width, bands) * axis(self.depth, bands))
+        length = sum(float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1))) + 2 * hw for P in lines)
+        return int(axis(self.width) * axis(self.depth) + rows * length / along)
 
     def with_bands(self, supports) -> "MembraneConfig":
         """This config with ``band_lines`` placed on ``supports`` (no-op without ``band_edge``)."""
@@ -234,32 +257,31 @@ def membrane_mesh(m: MembraneConfig) -> Mesh:
 class MaterialConfig:
     """Silicone membrane (paper Sec. 5.1): E Pa, nu, thickness h m, density rho kg/m^3."""
 
-    E: float = 1.2e6
-    nu: float = 0.5
-    h: float = 3e-3
-    rho: float = 1190.0
+    E: float = number(1.2e6, "(0, 1e12]", "Pa")
+    nu: float = number(0.5, "(-1, 0.5]")
+    h: float = number(3e-3, "(0, 0.1]", "m")
+    rho: float = number(1190.0, "[0, 1e5]", "kg/m^3")
 
     def material(self) -> Material:
         return Material(self.E, self.nu, self.h, self.rho)
 
     def __post_init__(self):
-        self.material()  # validates
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class Support:
     """One support board: its bullnose centerline (k, 3) polyline, m, and radius r, m."""
 
-    points: tuple[tuple[float, float, float], ...]
-    radius: float = 0.005
+    points: tuple[tuple[float, float, float], ...] = number(MISSING, "[-5, 5]", "m")
+    radius: float = number(BOARD_RADIUS, "(0, 0.1]", "m")
 
     def __post_init__(self):
+        check_fields(self)
         P = np.asarray(self.points, dtype=float)
         _require(P.ndim == 2 and P.shape[1] == 3 and P.shape[0] >= 2,
                  f"support points must be a list of >= 2 [x, y, z] triples, found shape {P.shape}")
-        _require(bool(np.all(np.isfinite(P))), "support points contain NaN or inf")
         _require(bool(np.all(np.linalg.norm(np.diff(P, axis=0), axis=1) > 0)), "support points repeat a point")
-        _require(np.isfinite(self.radius) and self.radius > 0, f"support radius must be positive, found {self.radius}")
 
     @property
     def array(self) -> np.ndarray:
@@ -292,23 +314,22 @@ class Schedule:
         adaptive: halve/grow steps (False: fixed steps of ``step``).
     """
 
-    inflate_pressure: float = 400.0
-    max_inflate_pressure: float = 20000.0
-    clearance: float = 0.002
-    step: float = 200.0
-    min_step: float = 2.0
-    max_penetration: float | None = None
-    path_spacing: float | None = 0.0015
+    inflate_pressure: float = number(400.0, "(0, 5000]", "Pa")
+    max_inflate_pressure: float = number(20000.0, "(0, 1e5]", "Pa")
+    clearance: float = number(0.002, "[0, 0.1]", "m")
+    step: float = number(200.0, "[1, 1e5]", "Pa")
+    min_step: float = number(2.0, "[0.01, 1e5]", "Pa")
+    max_penetration: float | None = number(None, "[1e-6, 0.01]", "m")
+    path_spacing: float | None = number(0.0015, "[1e-4, 0.1]", "m", optional=True)
     adaptive: bool = True
 
     def __post_init__(self):
-        _require(0 < self.inflate_pressure <= self.max_inflate_pressure,
-                 f"need 0 < inflate_pressure <= max_inflate_pressure, found {self.inflate_pressure}, {self.max_inflate_pressure}")
-        _require(self.step > 0 and 0 < self.min_step <= self.step, f"need 0 < min_step <= step, found {self.min_step}, {self.step}")
-        _require((self.max_penetration is None or self.max_penetration > 0) and self.clearance >= 0,
-                 "max_penetration must be > 0 and clearance >= 0")
-        _require(self.path_spacing is None or self.path_spacing > 0,
-                 f"path_spacing must be None or a positive length in m, found {self.path_spacing}")
+        check_fields(self)
+        _require(self.inflate_pressure <= self.max_inflate_pressure,
+                 f"schedule.inflate_pressure must not exceed max_inflate_pressure = {self.max_inflate_pressure:g} Pa, "
+                 f"found {self.inflate_pressure:g}")
+        _require(self.min_step <= self.step,
+                 f"schedule.min_step must not exceed step = {self.step:g} Pa, found {self.min_step:g}")
 
 
 @dataclass(frozen=True)
@@ -362,20 +383,16 @@ class ContactConfig:
 
     test: Literal["edge", "vertex"] = "edge"
     projection: Literal["path", "radial"] = "path"
-    edge_depth: float | None = None
-    tolerance: float = 0.0
-    max_rounds: int = 60
-    loose_tol: float = 1e-4
+    edge_depth: float | None = number(None, "[0, 0.01]", "m")
+    tolerance: float = number(0.0, "[0, 0.01]", "m")
+    max_rounds: int = number(60, "[1, 10000]", integer=True)
+    loose_tol: float = number(1e-4, "(0, 1]", "N")
     reuse_factor: bool = True
     exact_pins: bool = True
-    chord_contraction: float = 0.5
+    chord_contraction: float = number(0.5, "(0, 1)")
 
     def __post_init__(self):
-        _require(self.tolerance >= 0 and self.max_rounds >= 1 and self.loose_tol > 0
-                 and (self.edge_depth is None or self.edge_depth >= 0),
-                 "contact.tolerance >= 0, edge_depth >= 0, max_rounds >= 1 and loose_tol > 0 required")
-        _require(0 < self.chord_contraction < 1,
-                 f"contact.chord_contraction must lie in (0, 1), found {self.chord_contraction}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -383,7 +400,9 @@ class MachineScene:
     """A complete machine set-up (loadable from TOML with :func:`flexmold_jax.config.load_scene`).
 
     Attributes:
-        supports: the support boards (typically four).
+        supports: the support boards (typically four). Empty: the machine without its boards, as a
+            design config's ``[machine]`` table gives it (the design makes them); running the
+            machine (:func:`~flexmold_jax.machine.deflate`) needs them.
         pressure: target pressure, Pa (< 0: suction).
         gravity: m/s^2 (0 switches gravity off).
         panel_half_size: (x, z) half-extent of the panel region, m, for error
@@ -395,28 +414,27 @@ class MachineScene:
         tol: Newton tolerance on the free-gradient inf-norm, N.
     """
 
-    supports: tuple[Support, ...]
+    supports: tuple[Support, ...] = ()
     membrane: MembraneConfig = field(default_factory=MembraneConfig)
     material: MaterialConfig = field(default_factory=MaterialConfig)
     schedule: Schedule = field(default_factory=Schedule)
     contact: ContactConfig = field(default_factory=ContactConfig)
-    pressure: float = -1000.0
-    gravity: float = 9.81
-    panel_half_size: tuple[float, float] = (0.1025, 0.1025)
-    panel_weight: float = 0.0
-    box_depth: float = 0.3
-    max_support_height: float = 0.15
+    pressure: float = number(-1000.0, "[-1e5, 0)", "Pa")
+    gravity: float = number(9.81, "[0, 100]", "m/s^2")
+    panel_half_size: tuple[float, float] = number((0.1025, 0.1025), "(0, 2.5]", "m")
+    panel_weight: float = number(0.0, "[0, 1e5]", "N/m^2")
+    box_depth: float = number(0.3, "(0, 5]", "m")
+    max_support_height: float = number(0.15, "[-5, 5]", "m")
     bending: bool = True
-    tol: float = 1e-9
+    tol: float = number(1e-9, "(0, 1]", "N")
 
     def __post_init__(self):
-        _require(len(self.supports) >= 1, "a scene needs at least one support")
+        check_fields(self)
         m = self.membrane
-        if m.band_edge is not None and not m.band_lines:
+        if m.band_edge is not None and not m.band_lines and self.supports:
             object.__setattr__(self, "membrane", m.with_bands(self.supports))
-        _require(np.isfinite(self.pressure) and np.isfinite(self.gravity), "pressure and gravity must be finite")
-        _require(self.gravity >= 0 and self.panel_weight >= 0 and self.box_depth > 0, "gravity, panel_weight >= 0; box_depth > 0")
-        _require(self.tol > 0, f"tol must be positive, found {self.tol}")
+        _require(self.max_support_height > -self.box_depth,
+                 f"max_support_height must lie above -box_depth = {-self.box_depth:g} m, found {self.max_support_height:g}")
         w, d = self.membrane.width / 2, self.membrane.depth / 2
         for i, s in enumerate(self.supports):
             P = s.array
@@ -432,9 +450,15 @@ class MachineScene:
     def material_model(self) -> Material:
         return self.material.material()
 
+    @property
+    def board_radius(self) -> float:
+        """The bullnose radius r of the first support, m; of the boards a design makes on a scene
+        without supports, :data:`BOARD_RADIUS`."""
+        return self.supports[0].radius if self.supports else BOARD_RADIUS
+
     def contact_radius(self, i: int = 0) -> float:
-        """R = r + h/2 of support i, m."""
-        return self.supports[i].radius + self.material.h / 2
+        """R = r + h/2 of support i, m (of :attr:`board_radius` on a scene without supports)."""
+        return (self.supports[i].radius if self.supports else BOARD_RADIUS) + self.material.h / 2
 
     @property
     def penetration_limit(self) -> float:
@@ -490,23 +514,52 @@ def _check_no_crossings(curves):
                 raise ValueError(f"supports {a} and {b} cross each other (in the x-z plane)")
 
 
-def square_supports(half: float = 0.13, height: float = 0.05, sag_radius: float = 1.5, corner_gap: float = 0.0,
-                    samples: int = 25, radius: float = 0.005) -> tuple[Support, ...]:
-    """Four gently curved boards around a square: centerlines on the planes x, z = +-half.
+@dataclass(frozen=True)
+class SquareBoards:
+    """Four gently curved boards around a square (:func:`square_supports`; a scene config's ``[square]``).
+
+    Attributes:
+        half: the square's half size: the centerlines lie on the planes x, z = +-half, m.
+        height: the centerlines' height at the board ends, m.
+        sag_radius: each centerline dips toward its middle like a section of a bowl of this
+            radius, y = height + (s^2 - half^2) / (2 sag_radius), s along the board, m.
+        corner_gap: the boards stop this short of the corners, m.
+        samples: points per centerline.
+        radius: the boards' bullnose radius, m.
+    """
+
+    half: float = number(0.13, "(0, 2.5]", "m")
+    height: float = number(0.05, "[-5, 5]", "m")
+    sag_radius: float = number(1.5, "(0, 1e12]", "m")
+    corner_gap: float = number(0.0, "[0, 2.5]", "m")
+    samples: int = number(25, "[2, 257]", integer=True)
+    radius: float = number(BOARD_RADIUS, "(0, 0.1]", "m")
+
+    def __post_init__(self):
+        check_fields(self)
+        _require(self.corner_gap < self.half, f"square.corner_gap must be below half = {self.half:g} m, "
+                                              f"found {self.corner_gap:g}")
+
+    def supports(self) -> tuple[Support, ...]:
+        half = self.half
+        s = np.linspace(-half + self.corner_gap, half - self.corner_gap, self.samples)
+        y = self.height + (s**2 - half**2) / (2 * self.sag_radius)
+        sides = [np.stack([np.full_like(s, half), y, s], 1), np.stack([s, y, np.full_like(s, half)], 1),
+                 np.stack([np.full_like(s, -half), y, s], 1), np.stack([s, y, np.full_like(s, -half)], 1)]
+        return tuple(Support(tuple(map(tuple, P.tolist())), self.radius) for P in sides)
+
+
+def square_supports(**keywords) -> tuple[Support, ...]:
+    """Four gently curved boards around a square: the supports of :class:`SquareBoards` (``keywords``: its fields).
 
     Each centerline dips toward its middle like a section of a bowl of radius
-    ``sag_radius``: y = height + (s^2 - half^2) / (2 sag_radius), s along the board;
-    boards stop ``corner_gap`` short of the corners. The default 0 is the paper's
+    ``sag_radius``; boards stop ``corner_gap`` short of the corners. The default 0 is the paper's
     four-piece frame: neighbouring boards meet at the corners (as the Weingarten
     supports of a design do), so the contact ring closes and the interior
     sub-problem applies. With a gap the membrane stays free across each corner and
     the panel region is coupled to the outside there.
     """
-    s = np.linspace(-half + corner_gap, half - corner_gap, samples)
-    y = height + (s**2 - half**2) / (2 * sag_radius)
-    sides = [np.stack([np.full_like(s, half), y, s], 1), np.stack([s, y, np.full_like(s, half)], 1),
-             np.stack([np.full_like(s, -half), y, s], 1), np.stack([s, y, np.full_like(s, -half)], 1)]
-    return tuple(Support(tuple(map(tuple, P.tolist())), radius) for P in sides)
+    return SquareBoards(**keywords).supports()
 
 
 def default_scene(**overrides) -> MachineScene:

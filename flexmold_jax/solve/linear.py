@@ -28,13 +28,26 @@ import sparsax
 
 __all__ = ["METHODS", "NotPositiveDefinite", "solve_spd", "solve_general", "solve_pinned", "unit_columns",
            "symmetric_matvec", "cg_solve", "full_from_upper", "cholmod_solve", "klu_solve", "BLAS_THREADS",
-           "set_blas_threads", "clear_factor_cache"]
+           "blas_threads_from_env", "set_blas_threads", "clear_factor_cache"]
 
 METHODS = ("cholmod", "klu", "scipy", "cg")
 
 
-BLAS_THREADS = int(os.environ.get("FLEXMOLD_BLAS_THREADS", "1"))
-"""Threads of sparsax's bundled OpenBLAS set on import (``FLEXMOLD_BLAS_THREADS``, default 1)."""
+def blas_threads_from_env(environ=None) -> int:
+    """``FLEXMOLD_BLAS_THREADS`` as a thread count (default 1); ValueError naming the variable for
+    anything but a whole number >= 1 (the ``flexmold`` command refuses such a value)."""
+    text = (os.environ if environ is None else environ).get("FLEXMOLD_BLAS_THREADS", "1").strip()
+    if not (text.isdigit() and int(text) >= 1):
+        raise ValueError(f"FLEXMOLD_BLAS_THREADS must be a whole number >= 1, found {text!r}")
+    return int(text)
+
+
+try:
+    BLAS_THREADS = blas_threads_from_env()
+except ValueError:  # importing never fails on it: the library then keeps one thread
+    BLAS_THREADS = 1
+"""Threads of sparsax's bundled OpenBLAS set on import (``FLEXMOLD_BLAS_THREADS``, default 1; 1 where
+the variable is not a whole number >= 1)."""
 
 
 def set_blas_threads(n: int) -> int:
