@@ -139,10 +139,13 @@ def test_the_output_folder_is_checked_first(tmp_path, capsys):
     assert sorted(p.name for p in full.iterdir()) == ["metrics.json"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into any folder")
-def test_an_unwritable_output_folder_is_refused(tmp_path, capsys):
+def test_an_unwritable_output_folder_is_refused(tmp_path, capsys, monkeypatch):
     locked = tmp_path / "locked"
     locked.mkdir(mode=0o555)
+    if os.geteuid() == 0:  # root may write anywhere: the folder is read-only as a read-only mount would be
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, mode, **kw: (Path(p) != locked or not mode & os.W_OK)
+                            and real(p, mode, **kw))
     refused(capsys, ["design", write(tmp_path / "d.toml", DESIGN), "--out", locked / "out"], "--out",
             "permission denied", out=locked / "out")
 
@@ -417,7 +420,7 @@ def test_every_number_of_the_library_tables_declares_its_range():
     """The property test below asks for refusals outside each declared range: every number has one."""
     for kind, table, cls, name in FIELDS:
         kinds, _ = _scalar_kind(typing.get_type_hints(cls)[name])
-        if "number" in kinds and cls.__module__ != "flexmold_jax.design.seams":
+        if "number" in kinds:
             assert name in field_ranges(cls), f"{cls.__name__}.{name} ({kind} [{table}]) declares no range"
     assert len(FIELDS) > 120
 

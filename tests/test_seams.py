@@ -106,10 +106,10 @@ def test_seam_target_keeps_the_panel_metrics_on_its_own_points():
         Target(np.zeros((2, 3)), n_panel=3)
 
 
-@pytest.mark.parametrize("field,value", [("passes", -1), ("rounds", 0), ("rows", 4), ("weight", float("nan")),
-                                         ("band", 0.2), ("samples", 1.5)])
+@pytest.mark.parametrize("field,value", [("passes", -1), ("passes", 10**6), ("rounds", 0), ("rows", 4),
+                                         ("weight", float("nan")), ("band", 0.2), ("samples", 1.5)])
 def test_bad_seam_options_are_refused(field, value):
-    with pytest.raises(ValueError, match=f"seams.{field}"):
+    with pytest.raises(ValueError, match=f"{field}"):
         SeamOptions(**{field: value})
 
 

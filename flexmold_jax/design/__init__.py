@@ -8,7 +8,8 @@ as defaults; :class:`Ablations` apart), :mod:`.pressure` (Target, D, p*),
 verification), :mod:`.checkpoint`, :mod:`.pipeline` (:func:`design_mold`), and
 :mod:`.icp`, :mod:`.objective`, :mod:`.smoothing`, :mod:`.curves`, :mod:`.metrics`;
 :mod:`.reachable` makes targets of the machine's own membranes, the test of a design loop.
-:mod:`.screen` checks a panel before a design (:func:`check_panel`).
+:mod:`.screen` checks a panel before a design (:func:`check_panel`); :mod:`.seams` measures where
+facade panels meet and continues their designs toward each other (:func:`redesign`).
 """
 from .curves import arc_parameter, extract_curve
 from .icp import IcpResult, icp_pose
@@ -21,6 +22,7 @@ from .pressure import PressureResult, Target, objective_at, optimal_pressure
 from .result import DesignResult, RoundOutcome
 from .rounds import optimize_supports
 from .screen import PanelCheck, check_panel
+from .seams import DesignStart, Seam, SeamOptions, facade_seams, redesign, seam_metrics
 from .smoothing import ring_laplacian, smoothing_operator
 from .supports import InitialSupports, initial_height, initial_supports
 from .weingarten import WeingartenFit, WeingartenOptions, weingarten_fit
@@ -31,4 +33,5 @@ __all__ = ["arc_parameter", "extract_curve", "IcpResult", "icp_pose", "distances
            "contact_follow", "design_mold", "initial_design", "PressureResult", "Target", "objective_at",
            "optimal_pressure", "PanelCheck", "check_panel", "DesignResult", "RoundOutcome", "optimize_supports", "ring_laplacian",
            "smoothing_operator", "InitialSupports", "initial_height", "initial_supports", "WeingartenFit",
-           "WeingartenOptions", "k_abs_k", "relation_residual", "weingarten_fit"]
+           "WeingartenOptions", "k_abs_k", "relation_residual", "weingarten_fit", "DesignStart", "Seam", "SeamOptions",
+           "facade_seams", "redesign", "seam_metrics"]

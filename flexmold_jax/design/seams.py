@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..machine.scene import MachineScene
+from ..ranges import check_fields, number
 from .objective import closest_points
 from .options import DesignOptions
 from .pressure import Target
@@ -53,26 +54,17 @@ class SeamOptions:
         samples: samples along each seam.
     """
 
-    passes: int = 2
-    rounds: int = 3
-    weight: float = 1.0
-    band: float = 0.01
-    rows: int = 5
-    samples: int = 41
+    passes: int = number(2, "[0, 20]", integer=True)
+    rounds: int = number(3, "[1, 50]", integer=True)
+    weight: float = number(1.0, "[0, 1e6]")
+    band: float = number(0.01, "[0, 0.05]", "m")
+    rows: int = number(5, "[1, 21]", integer=True)
+    samples: int = number(41, "[2, 401]", integer=True)
 
     def __post_init__(self):
-        for name in ("passes", "rounds", "rows", "samples"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise ValueError(f"seams.{name} must be an integer, found {v!r}")
-        if self.passes < 0 or self.rounds < 1:
-            raise ValueError(f"seams.passes must be >= 0 and seams.rounds >= 1, found {self.passes}, {self.rounds}")
-        if self.rows < 1 or self.rows % 2 == 0 or self.samples < 2:
-            raise ValueError(f"seams.rows must be odd and >= 1 and seams.samples >= 2, found {self.rows}, {self.samples}")
-        for name, hi in (("weight", 1e6), ("band", 0.05)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= hi or v != v:
-                raise ValueError(f"seams.{name} must be a number in [0, {hi:g}], found {v!r}")
+        check_fields(self)
+        if self.rows % 2 == 0:
+            raise ValueError(f"rows must be odd (the middle row is the edge), found {self.rows}")
 
 
 @dataclass(frozen=True)
