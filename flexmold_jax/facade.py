@@ -22,7 +22,6 @@ Outputs: the last pass in ``OUT/<panel>/``, earlier ones in ``OUT/passes/<k>/<pa
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import platform
@@ -30,6 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from .design import DesignStart, check_panel, redesign
@@ -92,15 +92,16 @@ def design_panel_task(config: DesignConfig, out_dir: str, figures: bool = True, 
         design = None  # run_design's default: design_mold, alone from scratch
         if w.start is not None:
             start = DesignStart.from_dict(w.start)
-
-            def design(panel, scene, options, **kw):
-                return redesign(panel, scene, start, options, points=w.points, weight=w.weight, rounds=w.rounds, **kw)
+            design = lambda panel, scene, options, **kw: redesign(panel, scene, start, options, points=w.points,
+                                                                  weight=w.weight, rounds=w.rounds, **kw)
         offset = config.panel.load().offset
         return run_design(config, out_dir, progress=False, figures=figures, design=design,
                           annotate=lambda d: _samples(d, offset, w.seams, w.index))
     except Exception as err:  # reported per panel in facade.json / facade.md
         return dict(panel=config.panel.title, error=f"{type(err).__name__}: {err}", seconds=time.perf_counter() - t0,
                     out=str(out_dir), host=dict(node=platform.node(), pid=os.getpid()))
+    finally:  # each panel's mesh compiles its own programs: a long-lived worker would keep them all
+        jax.clear_caches()
 
 
 def screen_facade(config: FacadeConfig) -> list[dict]:

@@ -22,7 +22,7 @@ from flexmold_jax.machine.scene import MachineScene, MembraneConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "experiments" / "configs").glob("*.toml"))
-SUBCOMMANDS = ("simulate", "design", "facade", "panels", "bench")
+SUBCOMMANDS = ("simulate", "design", "facade", "panels", "bench", "serve")
 
 
 def run_cli(capsys, *argv):
