@@ -1,7 +1,7 @@
 """The evidence for the Weingarten model (paper Fig. 6): curvatures against membrane stresses, per face.
 
     python benchmarks/weingarten_evidence.py [--panels P1 ... P9] [--pressures -600 -1300 -2000]
-                                             [--designs benchmarks/results/facade]
+                                             [--designs benchmarks/results/facade/passes/0]
 
 For each facade panel, its designed boards (``DESIGNS/<panel>/curves.csv``) are deflated on the
 default machine at each pressure of the sweep. On every free face over the panel's footprint (the
@@ -131,7 +131,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--panels", nargs="+", default=[f"P{k}" for k in range(1, 10)])
     ap.add_argument("--pressures", nargs="+", type=float, default=[-600.0, -1300.0, -2000.0])
-    ap.add_argument("--designs", type=Path, default=ROOT / "benchmarks" / "results" / "facade")
+    ap.add_argument("--designs", type=Path, default=ROOT / "benchmarks" / "results" / "facade" / "passes" / "0")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "weingarten_evidence.json")
     args = ap.parse_args()
     records = [study(n, args.designs, args.pressures) for n in args.panels]
