@@ -49,7 +49,8 @@ def main():
     args = ap.parse_args()
     cfg = experiment.load_facade_config(args.config)
     seams = facade_seams([panels.get(n) for n in cfg.panels], cfg.seams)
-    folders = sorted((args.out / "passes").iterdir(), key=lambda p: int(p.name)) if (args.out / "passes").is_dir() else []
+    earlier = args.out / "passes"
+    folders = sorted(earlier.iterdir(), key=lambda p: int(p.name)) if earlier.is_dir() else []
     passes = [{n: json.loads((f / n / "run.json").read_text()) for n in cfg.panels} for f in folders + [args.out]]
     k, r = cfg.seams.samples, cfg.seams.rows
     edge = slice((r // 2) * k, (r // 2 + 1) * k)

@@ -155,8 +155,8 @@ def _work(name, k, prev, seams, config: FacadeConfig) -> PanelWork:
     pts = [consensus_points(prev[s.a]["seam_samples"][s.key], prev[s.b]["seam_samples"][s.key]) - offset
            for s in mine if all(s.key in (prev.get(n) or {}).get("seam_samples", {}) for n in (s.a, s.b))]
     o = config.seams
-    return PanelWork(index=k, seams=mine, start=row["start"], points=np.concatenate(pts) if pts else None, weight=o.weight,
-                     rounds=o.rounds)
+    return PanelWork(index=k, seams=mine, start=row["start"], points=np.concatenate(pts) if pts else None,
+                     weight=o.weight, rounds=o.rounds)
 
 
 def _run_pass(client, task, config: FacadeConfig, folder: Path, works, figs, skip_existing, progress, k):
@@ -251,7 +251,8 @@ def run_facade(config: FacadeConfig, out_dir, *, workers: int | None = None, sch
     else:
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes, dashboard_address=None)
         client = Client(cluster)
-    passes, rows, good, reuse = [], {}, {}, skip_existing  # good: each panel's latest verified row (a failed pass keeps the one before)
+    # good: each panel's latest verified row (a panel whose pass failed keeps the one before)
+    passes, rows, good, reuse = [], {}, {}, skip_existing
     try:
         t_ready = time.perf_counter()
         n_live = len(client.scheduler_info().get("workers", {})) if scheduler else n_workers

@@ -113,7 +113,7 @@ def test_bad_seam_options_are_refused(field, value):
         SeamOptions(**{field: value})
 
 
-# a coarse two-panel facade (P5 above P8 share an edge): one round alone, then one seam pass
+# a coarse two-panel facade (P5 above P8 share an edge): two rounds alone, then one seam pass of two
 TWO = """panels = ["P5", "P8"]
 [machine.membrane]
 edge = 0.02
@@ -121,18 +121,19 @@ coarse_edge = 0.03
 fine_half_size = 0.16
 band_edge = 0
 [design]
-rounds = 1
-max_steps = 4
+rounds = 2
+max_steps = 6
 h0 = "eq7"
 [seams]
 passes = 1
-rounds = 1
+rounds = 2
 weight = {weight}
 [out]
 figures = false
 """
 
 
+@pytest.mark.slow  # about 6 minutes on two cores: four coarse designs on a LocalCluster
 def test_a_seam_pass_shrinks_the_seam_of_two_coarse_panels(tmp_path):
     cfg_path = tmp_path / "two.toml"
     cfg_path.write_text(TWO.format(weight=SeamOptions().weight))

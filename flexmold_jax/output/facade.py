@@ -97,15 +97,15 @@ def facade_markdown(record: dict) -> str:
         lines.append("; per pass (wall / sum of panel times): " + ", ".join(
             f"{p['index']}: {p['wall_s']:.0f} / {p['sum_task_s']:.0f} s" for p in passes))
     lines += ["", *_checks_markdown(record.get("checks") or [])]
-    lines += ["| panel | MAE start [mm] | MAX start [mm] | MAE opt [mm] | MAX opt [mm] | MAE verif [mm] | MAX verif [mm] "
-              "| alone: MAE / MAX verif [mm] | p* [Pa] | h0 [mm] | rounds | steps | time [s] |",
+    lines += ["| panel | MAE start [mm] | MAX start [mm] | MAE opt [mm] | MAX opt [mm] | MAE verif [mm] "
+              "| MAX verif [mm] | alone: MAE / MAX verif [mm] | p* [Pa] | h0 [mm] | rounds | steps | time [s] |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in record["panels"]:
         a = alone.get(r["panel"]) or {}
         a_cell = f"{_fmt(a.get('mae_mm'))} / {_fmt(a.get('max_mm'))}" if a else "-"
         if r.get("error"):
-            lines.append(f"| {r['panel']} | failed: {r['error'][:120].replace('|', '/')} | | | | | | {a_cell} | | | | | "
-                         f"{_fmt(r.get('seconds'), '.1f')} |")
+            lines.append(f"| {r['panel']} | failed: {r['error'][:120].replace('|', '/')} | | | | | | {a_cell} "
+                         f"| | | | | {_fmt(r.get('seconds'), '.1f')} |")
             continue
         m = r.get("metrics") or {}
         i, o, v = m.get("initial") or {}, m.get("optimized") or {}, m.get("verification") or {}
@@ -151,7 +151,7 @@ def assembled_picture(placed: dict, seams, seam_rows: list[dict], path, window=(
         F = np.asarray(mesh.cells_dict["triangle"])
         x0, x1, z0, z1 = footprint(panel)
         poly = pv.PolyData(x, np.hstack([np.full((len(F), 1), 3), F]).ravel())
-        cut = poly.clip_box((x0, x1, -10.0, 10.0, z0, z1), invert=False).extract_surface()
+        cut = poly.clip_box((x0, x1, -10.0, 10.0, z0, z1), invert=False).extract_surface(algorithm="dataset_surface")
         S, SF = _design_surface(panel)
         cut["distance [mm]"] = 1e3 * distances(S, SF, np.asarray(cut.points, float))
         parts.append(cut)
