@@ -127,11 +127,13 @@ def facade_seams(facade_panels, options: SeamOptions | None = None, tol: float =
                 lo, hi = (2, 3) if axis == 0 else (0, 1)
                 if abs(fa[lo] - fb[lo]) > tol or abs(fa[hi] - fb[hi]) > tol:
                     continue
-                first, second = (pa, pb) if abs(fa[2 * axis + 1] - fb[2 * axis]) < tol else \
-                    (pb, pa) if abs(fb[2 * axis + 1] - fa[2 * axis]) < tol else (None, None)
-                if first is None:
+                end = 2 * axis + 1  # the footprint's upper bound across the seam; end - 1 its lower one
+                for first, second, f1, f2 in ((pa, pb, fa, fb), (pb, pa, fb, fa)):
+                    if abs(f1[end] - f2[end - 1]) < tol:
+                        break
+                else:
                     continue
-                line = footprint(first)[2 * axis + 1]
+                line = f1[end]
                 s = np.linspace(fa[lo], fa[hi], o.samples)
                 rows = []
                 for dk in d:
