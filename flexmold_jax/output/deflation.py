@@ -13,7 +13,7 @@ import numpy as np
 
 from ..machine.deflate import DeflationResult
 from ..machine.scene import MachineScene
-from .files import atomic_path, write_membrane
+from .files import atomic_path, vtk_faces, write_membrane
 
 __all__ = ["face_membrane_stresses", "principal_membrane_stresses", "write_deflation", "render_deflation"]
 
@@ -74,8 +74,7 @@ def render_deflation(scene: MachineScene, result: DeflationResult, path, scalars
     import pyvista as pv
 
     mesh = scene.mesh
-    faces = np.hstack([np.full((mesh.n_faces, 1), 3), mesh.F]).ravel()
-    surf = pv.PolyData(result.x, faces)
+    surf = pv.PolyData(result.x, vtk_faces(mesh.F))
     for k, v in _point_data(scene, result).items():
         surf.point_data[k] = np.asarray(v, dtype=float) if np.asarray(v).ndim == 1 else np.asarray(v)
     pl = pv.Plotter(off_screen=True, window_size=(1200, 900))

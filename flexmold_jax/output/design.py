@@ -127,7 +127,7 @@ import numpy as np
 
 from ..machine.deflate import height_at
 from ..design.metrics import distances, error_vectors
-from .files import atomic_path, write_json, write_membrane
+from .files import atomic_path, vtk_faces, write_json, write_membrane
 
 __all__ = ["SCHEMA", "MACHINE_SCHEMA", "write_design", "board_frames", "target_faces", "fig11_steps",
            "membrane_point_data", "verification_pose", "verification_point_data", "ShownMembrane",
@@ -393,7 +393,7 @@ def _fig11_pyvista(path, rows, N, TF):
     allp = np.vstack([x for _, x, _ in rows])
     c = allp.mean(0)
     span = float(np.linalg.norm(np.ptp(allp, axis=0))) or 1.0
-    faces = np.hstack([np.full((TF.shape[0], 1), 3), TF]).ravel()
+    faces = vtk_faces(TF)
     n = len(rows)
     pl = pv.Plotter(off_screen=True, shape=(1, n), window_size=(420 * n, 460), border=False)
     try:

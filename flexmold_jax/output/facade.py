@@ -17,7 +17,7 @@ from ..design.metrics import distances
 from ..design.seams import footprint, to_facade
 from ..geometry import panels
 from .design import target_faces
-from .files import atomic_path
+from .files import atomic_path, vtk_faces
 
 __all__ = ["facade_markdown", "facade_verdict", "seams_markdown", "assembled_picture"]
 
@@ -141,6 +141,7 @@ def assembled_picture(placed: dict, seams, seam_rows: list[dict], path, window=(
     import pyvista as pv
 
     pv.OFF_SCREEN = True
+    surfaces = {name: _design_surface(panels.get(name)) for name in placed}
     parts = []
     for name, (vtu, pose) in placed.items():
         if pose is None or not Path(vtu).is_file():
@@ -150,9 +151,9 @@ def assembled_picture(placed: dict, seams, seam_rows: list[dict], path, window=(
         x = to_facade(mesh.points, np.asarray(pose["R"]), np.asarray(pose["t"]), panel.offset)
         F = np.asarray(mesh.cells_dict["triangle"])
         x0, x1, z0, z1 = footprint(panel)
-        poly = pv.PolyData(x, np.hstack([np.full((len(F), 1), 3), F]).ravel())
+        poly = pv.PolyData(x, vtk_faces(F))
         cut = poly.clip_box((x0, x1, -10.0, 10.0, z0, z1), invert=False).extract_surface(algorithm="dataset_surface")
-        S, SF = _design_surface(panel)
+        S, SF = surfaces[name]
         cut["distance [mm]"] = 1e3 * distances(S, SF, np.asarray(cut.points, float))
         parts.append(cut)
     if not parts:
@@ -160,9 +161,8 @@ def assembled_picture(placed: dict, seams, seam_rows: list[dict], path, window=(
     plot = pv.Plotter(off_screen=True, shape=(1, 2), window_size=window)
     plot.subplot(0, 0)
     plot.add_text("design surface", font_size=12)
-    for name in placed:
-        S, SF = _design_surface(panels.get(name))
-        grid = pv.PolyData(S, np.hstack([np.full((len(SF), 1), 3), SF]).ravel())
+    for S, SF in surfaces.values():
+        grid = pv.PolyData(S, vtk_faces(SF))
         grid["height [mm]"] = S[:, 1] * 1e3
         plot.add_mesh(grid, scalars="height [mm]", cmap="viridis", show_edges=False)
     plot.view_vector((0.6, 1.0, 0.8), viewup=(0, 1, 0))

@@ -48,3 +48,9 @@ def write_membrane(path, x, F, point_data: dict | None = None) -> Path:
     :func:`~flexmold_jax.geometry.io.write_mesh` (atomic; point data name -> (n,) or (n, k)
     arrays, kept in VTU/VTK, in PLY with (n, k) arrays as ``name_0`` ... columns)."""
     return write_mesh(path, x, F, point_data)
+
+
+def vtk_faces(F) -> np.ndarray:
+    """Triangles F (m, 3) as pyvista's flat face array ``[3, i, j, k, 3, ...]`` (4 m,)."""
+    F = np.asarray(F)
+    return np.hstack([np.full((F.shape[0], 1), 3), F]).ravel()
