@@ -6,6 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import flexmold_jax  # noqa: F401  (float64)
+from flexmold_jax.geometry import curvature
 from flexmold_jax.geometry import (
     BSplineCurve,
     BSplineSurface,
@@ -118,6 +119,25 @@ def test_polynomial_height_field_positions_derivatives_curvature(cubic_surface):
     I, II = s.fundamental_forms(u, v)
     np.testing.assert_allclose(I[:, 0, 1], np.sum(expected[(1, 0)] * expected[(0, 1)], -1), atol=1e-12)
     np.testing.assert_allclose(II[:, 0, 0], np.sum(expected[(2, 0)] * graph_normal(fx, fz), -1), atol=1e-10)
+
+
+def test_numpy_grid_derivatives_and_curvature_match_the_exact_polynomial(cubic_surface):
+    """The NumPy path (scipy's basis, NumPy curvature) on a grid gives the analytic surface too."""
+    s = cubic_surface
+    u, v = np.linspace(0.0, 1.0, 7), np.linspace(0.1, 0.9, 5)
+    U, V = np.meshgrid(u, v, indexing="ij")
+    Lx, Lz = XR[1] - XR[0], ZR[1] - ZR[0]
+    f, fx, fz, fxx, fxz, fzz = cubic(XR[0] + U * Lx, ZR[1] - V * Lz)
+    d = s.grid_derivatives(u, v, 2)
+    assert all(type(a) is np.ndarray and a.shape == (7, 5, 3) for a in d.values())
+    np.testing.assert_allclose(d[(0, 0)][..., 1], f, atol=1e-12)
+    np.testing.assert_allclose(d[(1, 1)][..., 1], -Lx * Lz * fxz, atol=1e-10)
+    H, K = curvature.mean_gaussian(d)
+    assert type(H) is np.ndarray  # no JAX dispatch on NumPy input
+    H_ref, K_ref = graph_curvature(fx, fz, fxx, fxz, fzz)
+    np.testing.assert_allclose(H, H_ref, atol=1e-10)
+    np.testing.assert_allclose(K, K_ref, atol=1e-10)
+    np.testing.assert_allclose(curvature.normal(d), graph_normal(fx, fz), atol=1e-12)
 
 
 def test_principal_curvatures_and_directions_rodrigues(cubic_surface):

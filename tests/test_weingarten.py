@@ -192,3 +192,30 @@ def test_input_validation():
     with pytest.raises(ValueError, match="H > 0"):
         weingarten_fit(flipped)
     assert dataclasses.replace(WeingartenOptions(), n_ctrl=9).n_ctrl == (9, 9)
+
+
+@pytest.mark.parametrize("shape, f, answer", [
+    ("dome", lambda x, z: -2.0 * (x**2 + z**2), "dome"),
+    ("plane", lambda x, z: 0.01 * x - 0.02 * z, "flat"),
+    ("elongated dome", lambda x, z: -3.0 * x**2 - 0.5 * z**2, "dome"),
+])
+def test_a_shape_no_suction_makes_is_refused_before_the_fit_is_built(shape, f, answer, monkeypatch):
+    """H <= 0 everywhere (a dome) or H = 0 (a plane): a membrane in tension under suction sags wherever it
+    is free, so no Weingarten surface of the machine exists; the refusal comes before any fit is set up."""
+    from flexmold_jax.design import weingarten as W
+
+    surface = _height_field(f)
+    assert answer in W.shape_problem(surface)
+
+    def not_reached(*args):
+        raise AssertionError("the fit was set up for a shape the machine cannot make")
+
+    monkeypatch.setattr(W, "_prepare", not_reached)
+    with pytest.raises(ValueError, match=answer):
+        weingarten_fit(surface)
+
+
+def test_every_library_panel_passes_the_shape_check():
+    from flexmold_jax.design.weingarten import shape_problem
+
+    assert {n: shape_problem(panels.get(n).surface) for n in panels.names()} == dict.fromkeys(panels.names())

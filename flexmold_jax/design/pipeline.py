@@ -39,18 +39,23 @@ from .search import chosen_lift, pipes
 from .supports import InitialSupports, initial_supports
 from .weingarten import WeingartenFit, weingarten_fit
 
-__all__ = ["MIN_PANEL_SIZE", "design_mold", "initial_design", "check_panel_size"]
+__all__ = ["MIN_PANEL_SIZE", "design_mold", "initial_design", "check_panel_size", "panel_footprint"]
 
 MIN_PANEL_SIZE = 0.02
 """The smallest panel side, in plan, that a design takes on, m (20 mm)."""
 
 
+def panel_footprint(panel) -> tuple[float, float]:
+    """(x, z) extent in plan of ``panel`` in its frame, m (a 9 x 9 parameter grid, NumPy)."""
+    u = np.linspace(0.0, 1.0, 9)
+    x, z = np.ptp(panel.surface.grid_derivatives(u, u, 0)[(0, 0)].reshape(-1, 3)[:, [0, 2]], axis=0)
+    return float(x), float(z)
+
+
 def check_panel_size(panel, scene: MachineScene):
     """Refuse a panel that is smaller in plan than :data:`MIN_PANEL_SIZE` or larger than ``scene``'s
     membrane (ValueError naming both sizes; the usual cause is a file in millimetres or kilometres)."""
-    u = np.linspace(0.0, 1.0, 9)
-    U, V = np.meshgrid(u, u, indexing="ij")
-    x, z = np.ptp(np.asarray(panel.surface(U.ravel(), V.ravel())).reshape(-1, 3)[:, [0, 2]], axis=0)
+    x, z = panel_footprint(panel)
     m = scene.membrane
     if min(x, z) < MIN_PANEL_SIZE or x > m.width or z > m.depth:
         raise ValueError(f"the panel spans {x * 1e3:.4g} x {z * 1e3:.4g} mm in plan; the machine makes panels from "

@@ -25,7 +25,7 @@ import numpy as np
 from ..geometry.panels import measure
 from ..machine.scene import MachineScene
 from .options import DesignOptions
-from .pipeline import check_panel_size, initial_design
+from .pipeline import check_panel_size, initial_design, panel_footprint
 from .weingarten import weingarten_fit
 
 __all__ = ["PanelCheck", "check_panel"]
@@ -84,10 +84,7 @@ def check_panel(panel, scene: MachineScene, options: DesignOptions | None = None
         _, init, fit, h0_eq7 = initial_design(panel, scene, opts, fit=fit)
     except ValueError as err:
         problems.append(str(err).splitlines()[0])
-    u = np.linspace(0.0, 1.0, 9)
-    U, V = np.meshgrid(u, u, indexing="ij")
-    pts = np.asarray(panel.surface(U.ravel(), V.ravel())).reshape(-1, 3)
-    footprint = tuple(float(v) * 1e3 for v in np.ptp(pts[:, [0, 2]], axis=0))
+    footprint = tuple(v * 1e3 for v in panel_footprint(panel))
     extent = (float("nan"), float("nan"))
     h0 = float("nan") if init is None else float(init.h0)
     if init is not None:

@@ -16,6 +16,8 @@ Conventions and choices
 -----------------------
 * Normal n = S_u x S_v / |.| points to the open side of the membrane; with p < 0
   the relation needs H > 0 (curvature positive where the surface bends towards n).
+  A panel with its normal down, a flat one, or one with H <= 0 everywhere is refused
+  before anything is set up or compiled (`shape_problem`, NumPy, milliseconds).
 * Scale: Eq. 6 is unchanged when (lambda, mu, p) scale together, so p = -1 is
   fixed; ``lam`` (m^2) and ``mu`` (m) are reported in units of |p|, and r is the
   residual relative to |p|. lambda = s_1 exp(A tanh(a / A)), mu = s_2 exp(A tanh(b / A))
@@ -65,7 +67,7 @@ from ..geometry.fitting import closest_points, extend_surface, lsq_surface, thin
 from ..ranges import check_fields, number
 from .weingarten_relation import DERIVATIVES, RELATIONS, mean_gaussian, relation_features, surface_features
 
-__all__ = ["WeingartenOptions", "WeingartenFit", "weingarten_fit"]
+__all__ = ["WeingartenOptions", "WeingartenFit", "shape_problem", "weingarten_fit"]
 
 FORMULATIONS = ("closed", "aux")
 _STATUS = ("running", "converged", "max_iter", "stalled")
@@ -245,20 +247,38 @@ def _nnls_coefficients(C, data, relation, target: BSplineSurface):
         raise ValueError("target: curvature is not finite at some samples (degenerate parameterisation)")
     coef, _ = nnls(f, np.ones(len(f)))
     if not np.any(coef > 0):
-        H = f[:, 1] / (2.0 if relation == "quadratic" else 1.0)
-        raise ValueError("a membrane under suction makes only panels that sag like a bowl (mean "
-                         f"curvature H > 0 with the normal up); {_shape_advice(target)}")
+        raise ValueError(f"{_BOWL}; {_shape_advice(*_shape(target))}")
     return coef, f
 
 
-def _shape_advice(target: BSplineSurface) -> str:
-    """What the panel ``target`` is instead of a bowl, and what to do about it (from its normal and H)."""
+_BOWL = "a membrane under suction makes only panels that sag like a bowl (mean curvature H > 0 with the normal up)"
+
+
+def shape_problem(panel) -> str | None:
+    """Why no membrane under suction can make ``panel`` at all, or None; NumPy, milliseconds, nothing compiled.
+
+    From the normal and the mean curvature H on a 12 x 12 grid of the panel (u, v in [0.05, 0.95]):
+    refused are a normal pointing down (-y), a flat panel (|H| times the panel's diagonal below 1e-3
+    everywhere) and a panel that nowhere sags (H <= 0 at every sample, a dome): a membrane in
+    tension under suction bends towards the box wherever it is free. :func:`weingarten_fit` asks
+    this first, so such a panel is refused before its fit is compiled.
+    """
+    H, n_up, size = _shape(_panel_surface(panel))
+    if n_up < 0 or np.max(np.abs(H)) * size < 1e-3 or np.max(H) <= 0:
+        return f"{_BOWL}; {_shape_advice(H, n_up, size)}"
+    return None
+
+
+def _shape(target: BSplineSurface):
+    """(H (144,) 1/m, mean y of the unit normal, diagonal of the bounding box m) on the 12 x 12 grid."""
     u = np.linspace(0.05, 0.95, 12)
-    U, V = np.meshgrid(u, u, indexing="ij")
-    d = target.derivatives(U.ravel(), V.ravel(), 2)
-    H = np.asarray(surface_curvatures(d)[0])
-    n_up = float(np.mean(np.asarray(surface_normal(d))[:, 1]))
-    size = float(np.linalg.norm(np.ptp(np.asarray(d[(0, 0)]).reshape(-1, 3), axis=0)))
+    d = target.grid_derivatives(u, u, 2)
+    size = float(np.linalg.norm(np.ptp(d[(0, 0)].reshape(-1, 3), axis=0)))
+    return surface_curvatures(d)[0].ravel(), float(np.mean(surface_normal(d)[..., 1])), size
+
+
+def _shape_advice(H, n_up: float, size: float) -> str:
+    """What a panel of mean curvatures ``H`` is instead of a bowl, and what to do about it."""
     if n_up < 0:
         return ("its normal points down (-y): reverse its orientation (swap the u or v direction of its "
                 "control points)")
@@ -537,6 +557,9 @@ def weingarten_fit(panel, options: WeingartenOptions | None = None) -> Weingarte
     if not isinstance(opts, WeingartenOptions):
         raise ValueError(f"options: expected WeingartenOptions or None, found {type(opts).__name__}")
     target = _panel_surface(panel)
+    problem = shape_problem(target)
+    if problem:
+        raise ValueError(problem)
     t0 = time.perf_counter()
     law = "quadratic" if opts.relation == "none" else opts.relation
     data, C0, (lam, mu), knots, box, centre, L = _prepare(target, opts, law)

@@ -288,6 +288,20 @@ class BSplineSurface:
         """(k1, k2, e1, e2): principal curvatures k1 >= k2 (...) and unit directions (..., 3)."""
         return _surface_apply(self, u, v, _curv.principal, 2)
 
+    def grid_derivatives(self, u, v, nderiv: int = 2) -> dict:
+        """Partial derivatives on the grid u x v in NumPy (scipy's basis, nothing compiled).
+
+        Args:
+          u: (m_u,) and v: (m_v,) parameters.
+        Returns:
+          dict mapping (a, b) -> d^(a+b) S / du^a dv^b as NumPy arrays (m_u, m_v, 3); equal to
+          :meth:`derivatives` on ``np.meshgrid(u, v, indexing="ij")`` to rounding.
+        """
+        Bu, Bv = (basis_matrices(k, p, x, nderiv) for k, p, x in zip(self.knots, self.degree, (u, v)))
+        C = np.asarray(self.control_points)
+        return {(a, b): np.einsum("ui,vj,ijk->uvk", Bu[a], Bv[b], C)
+                for a in range(nderiv + 1) for b in range(nderiv + 1 - a)}
+
     def grid(self, n_u: int, n_v: int | None = None):
         """Uniform parameter grid including the boundary: (U, V), each (n_u, n_v)."""
         n_v = n_u if n_v is None else n_v

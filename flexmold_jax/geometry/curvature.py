@@ -14,22 +14,34 @@ Conventions
   At umbilics (k1 = k2) they fall back to ``S_u / |S_u|`` and ``n x e1``; the
   square root of the discriminant is guarded so values and gradients stay
   finite there (the gradient of ``k1 - k2`` at an exact umbilic is set to 0).
+
+``normal``, ``fundamental_forms`` and ``mean_gaussian`` given NumPy arrays compute in NumPy and
+return NumPy arrays: a quick check before anything is compiled (a panel's shape, checked in
+milliseconds, :func:`flexmold_jax.design.weingarten.shape_problem`) costs no JAX dispatch. JAX
+arrays and tracers give JAX arrays.
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = ["normal", "fundamental_forms", "mean_gaussian", "principal"]
 
 
+def _xp(d):
+    """The array module of the derivatives ``d``: NumPy when all of them are NumPy arrays, else JAX."""
+    return np if all(isinstance(a, np.ndarray) for a in d.values()) else jnp
+
+
 def _dot(a, b):
-    return jnp.sum(a * b, axis=-1)
+    return (a * b).sum(axis=-1)
 
 
-def normal(d) -> jnp.ndarray:
+def normal(d):
     """Unit normal (..., 3)."""
-    c = jnp.cross(d[(1, 0)], d[(0, 1)])
-    return c / jnp.linalg.norm(c, axis=-1, keepdims=True)
+    xp = _xp(d)
+    c = xp.cross(d[(1, 0)], d[(0, 1)])
+    return c / xp.linalg.norm(c, axis=-1, keepdims=True)
 
 
 def _forms(d):
@@ -42,9 +54,10 @@ def _forms(d):
 
 def fundamental_forms(d):
     """First and second fundamental forms I, II, each (..., 2, 2)."""
+    xp = _xp(d)
     _, E, F, G, L, M, N = _forms(d)
-    I = jnp.stack([jnp.stack([E, F], -1), jnp.stack([F, G], -1)], -2)
-    II = jnp.stack([jnp.stack([L, M], -1), jnp.stack([M, N], -1)], -2)
+    I = xp.stack([xp.stack([E, F], -1), xp.stack([F, G], -1)], -2)
+    II = xp.stack([xp.stack([L, M], -1), xp.stack([M, N], -1)], -2)
     return I, II
 
 

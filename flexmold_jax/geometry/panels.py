@@ -32,7 +32,6 @@ from functools import lru_cache, partial
 from math import comb
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .bspline import BSplineSurface, clamped_knots, span_quadrature
@@ -188,24 +187,20 @@ def facade_window(x0: float, z0: float, half=(HALF_WIDTH, HALF_WIDTH), name: str
     return Panel(label, surface, description, offset=(float(x0), float(y0), float(z0)))
 
 
-@partial(jax.jit, static_argnames="n_grid")
-def _measure(surface, uv, w_quad, n_grid):
-    # uv: the n_grid^2 grid nodes followed by the quadrature nodes (one evaluation)
-    d = surface.derivatives(uv[:, 0], uv[:, 1], 2)
-    H, K = mean_gaussian(d)
-    dA = jnp.linalg.norm(jnp.cross(d[(1, 0)], d[(0, 1)]), axis=-1)[n_grid:] * w_quad
-    Hg, Kg, Kq = H[:n_grid], K[:n_grid], K[n_grid:]
-    return Hg.min(), Hg.max(), Kg.min(), Kg.max(), jnp.sum(jnp.abs(Kq) * dA), jnp.sum(Kq * dA), jnp.sum(dA)
-
-
 def measure(surface: BSplineSurface, n_grid: int = 65, n_gauss: int = 24) -> dict:
-    """Curvature statistics of a surface (see module docstring for the measuring rule)."""
+    """Curvature statistics of a surface (see module docstring for the measuring rule).
+
+    NumPy throughout (:meth:`BSplineSurface.grid_derivatives`), so a report compiles nothing.
+    """
     (qu, wu), (qv, wv) = (span_quadrature(k, n_gauss) for k in surface.knots)
-    grid = np.stack([g.ravel() for g in surface.grid(n_grid)], 1)
-    quad = np.stack([g.ravel() for g in np.meshgrid(qu, qv, indexing="ij")], 1)
-    vals = _measure(surface, np.concatenate([grid, quad]), np.outer(wu, wv).ravel(), len(grid))
-    keys = ("H_min", "H_max", "K_min", "K_max", "gauss_image_area", "integral_K", "area")
-    out = {k: float(v) for k, v in zip(keys, vals)}
+    g = np.linspace(0.0, 1.0, n_grid)
+    H, K = mean_gaussian(surface.grid_derivatives(g, g, 2))
+    d = surface.grid_derivatives(qu, qv, 2)
+    Kq = mean_gaussian(d)[1]
+    dA = np.linalg.norm(np.cross(d[(1, 0)], d[(0, 1)]), axis=-1) * np.outer(wu, wv)
+    out = dict(H_min=float(H.min()), H_max=float(H.max()), K_min=float(K.min()), K_max=float(K.max()),
+               gauss_image_area=float(np.sum(np.abs(Kq) * dA)), integral_K=float(np.sum(Kq * dA)),
+               area=float(np.sum(dA)))
     out["mixed_sign"] = out["K_min"] < 0.0 < out["K_max"]
     return out
 
