@@ -8,6 +8,16 @@ import pytest
 import flexmold_jax  # turns on x64
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# P5 above P8 (they share an edge) on a coarse membrane: a facade of real designs in minutes; the
+# facade tests append their [design], [seams] and [out] tables
+COARSE_FACADE = """panels = ["P5", "P8"]
+[machine.membrane]
+edge = 0.02
+coarse_edge = 0.03
+fine_half_size = 0.16
+band_edge = 0
+"""
 # a persistent compilation cache outside the checkout, so fresh clones on the same machine reuse it
 flexmold_jax.enable_compilation_cache(min_compile_seconds=0.5)
 

@@ -5,7 +5,6 @@ at n = 21, 41, 81 with our solver and checks that successive changes of the cent
 deflection shrink by about 4x per halving of the spacing (order 2).
 """
 import numpy as np
-import pytest
 
 from flexmold_jax import Material, rectangle, solve_equilibrium
 

@@ -11,23 +11,17 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
 
 import pytest
+from conftest import COARSE_FACADE
 
 from flexmold_jax import cli
 
 # two panels, each a real design on a coarse mesh: one round of two steps, verified
-TINY = """panels = ["P5", "P8"]
-[machine.membrane]
-edge = 0.02
-coarse_edge = 0.03
-fine_half_size = 0.16
-band_edge = 0
-[design]
+TINY = COARSE_FACADE + """[design]
 rounds = 1
 max_steps = 2
 h0 = "eq7"

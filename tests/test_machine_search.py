@@ -6,7 +6,6 @@ target made by the same stand-in with the boards moved by known amounts. Gauss-N
 stand-in must find those moves; a stand-in that answers differently from its own linearisation
 must make the ratio test shrink the radius.
 """
-import dataclasses
 
 import numpy as np
 import pytest

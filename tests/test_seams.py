@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import COARSE_FACADE
 
 from flexmold_jax import experiment, facade
 from flexmold_jax.design import Target
@@ -114,13 +115,7 @@ def test_bad_seam_options_are_refused(field, value):
 
 
 # a coarse two-panel facade (P5 above P8 share an edge): two rounds alone, then one seam pass of two
-TWO = """panels = ["P5", "P8"]
-[machine.membrane]
-edge = 0.02
-coarse_edge = 0.03
-fine_half_size = 0.16
-band_edge = 0
-[design]
+TWO = COARSE_FACADE + """[design]
 rounds = 2
 max_steps = 6
 h0 = "eq7"

@@ -31,7 +31,7 @@ import numpy as np
 from ..geometry.polyline import trim_at_crossings
 from ..machine.deflate import DeflationError, DeflationResult
 from ..machine.scene import MachineScene
-from .board_moves import PlanMoves, plan_moves
+from .board_moves import plan_moves
 from .icp import icp_pose
 from .objective import closest_points, plane_distances
 from .pressure import Target
