@@ -9,15 +9,16 @@ import flexmold_jax  # turns on x64
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# P5 above P8 (they share an edge) on a coarse membrane: a facade of real designs in minutes; the
-# facade tests append their [design], [seams] and [out] tables
-COARSE_FACADE = """panels = ["P5", "P8"]
-[machine.membrane]
-edge = 0.02
-coarse_edge = 0.03
-fine_half_size = 0.16
-band_edge = 0
-"""
+
+def coarse_facade(rounds: int, max_steps: int, seams: str) -> str:
+    """A facade config of P5 above P8 (they share an edge) on a coarse membrane, designs of ``rounds``
+    rounds of at most ``max_steps`` steps from Eq. 7's height, ``seams`` the [seams] table's lines, no
+    figures: a facade of real designs in minutes."""
+    return ('panels = ["P5", "P8"]\n[machine.membrane]\nedge = 0.02\ncoarse_edge = 0.03\nfine_half_size = 0.16\n'
+            f'band_edge = 0\n[design]\nrounds = {rounds}\nmax_steps = {max_steps}\nh0 = "eq7"\n[seams]\n{seams}\n'
+            '[out]\nfigures = false\n')
+
+
 # a persistent compilation cache outside the checkout, so fresh clones on the same machine reuse it
 flexmold_jax.enable_compilation_cache(min_compile_seconds=0.5)
 

@@ -16,20 +16,12 @@ import time
 from contextlib import contextmanager
 
 import pytest
-from conftest import COARSE_FACADE
+from conftest import coarse_facade
 
 from flexmold_jax import cli
 
 # two panels, each a real design on a coarse mesh: one round of two steps, verified
-TINY = COARSE_FACADE + """[design]
-rounds = 1
-max_steps = 2
-h0 = "eq7"
-[seams]
-passes = 0
-[out]
-figures = false
-"""
+TINY = coarse_facade(rounds=1, max_steps=2, seams="passes = 0")
 
 
 def _free_port() -> int:

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import COARSE_FACADE
+from conftest import coarse_facade
 
 from flexmold_jax import experiment, facade
 from flexmold_jax.design import Target
@@ -115,23 +115,14 @@ def test_bad_seam_options_are_refused(field, value):
 
 
 # a coarse two-panel facade (P5 above P8 share an edge): two rounds alone, then one seam pass of two
-TWO = COARSE_FACADE + """[design]
-rounds = 2
-max_steps = 6
-h0 = "eq7"
-[seams]
-passes = 1
-rounds = 2
-weight = {weight}
-[out]
-figures = false
-"""
+def two(weight: float) -> str:
+    return coarse_facade(rounds=2, max_steps=6, seams=f"passes = 1\nrounds = 2\nweight = {weight}")
 
 
 @pytest.mark.slow  # about 6 minutes on two cores: four coarse designs on a LocalCluster
 def test_a_seam_pass_shrinks_the_seam_of_two_coarse_panels(tmp_path):
     cfg_path = tmp_path / "two.toml"
-    cfg_path.write_text(TWO.format(weight=SeamOptions().weight))
+    cfg_path.write_text(two(SeamOptions().weight))
     cfg = experiment.load_facade_config(cfg_path)
     record = facade.run_facade(cfg, tmp_path / "out", workers=2, progress=False)
     assert record["n_failed"] == 0 and len(record["passes"]) == 2
