@@ -36,7 +36,7 @@ from .design import DesignStart, check_panel, redesign
 from .design.seams import consensus_points, facade_seams, seam_metrics, surface_samples, to_facade, vertex_normals
 from .experiment import DesignConfig, FacadeConfig, config_record, run_design
 from .geometry import panels
-from .output import write_json
+from .output import write_json, write_text
 from .output.facade import assembled_picture, facade_markdown
 
 __all__ = ["PanelWork", "design_panel_task", "screen_facade", "run_facade"]
@@ -282,7 +282,7 @@ def run_facade(config: FacadeConfig, out_dir, *, workers: int | None = None, sch
         placed = {n: (out / n / "verification.vtu", rows[n].get("placed_pose")) for n in config.panels}
         record["picture"] = assembled_picture(placed, seams, record["seams"], out / "assembled.png")
     write_json(out / "facade.json", record)
-    (out / "facade.md").write_text(facade_markdown(record))
+    write_text(out / "facade.md", facade_markdown(record))
     return record
 
 
